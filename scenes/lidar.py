@@ -59,7 +59,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, Literal
 
-from scenes._numba import numba
+from uasim._numba import numba
 import numpy as np
 
 from scenes.pointcloud_io import PointCloud

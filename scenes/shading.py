@@ -936,7 +936,7 @@ def _planar(a) -> np.ndarray:
 # 1/32 texel and the reference adds the 3-D atlas offsets in float32. On the README scene 27 of
 # 921,600 colour values differ, each by one 8-bit step; depth, normals and ids are the same bytes.
 
-from scenes._numba import numba  # noqa: E402
+from uasim._numba import numba  # noqa: E402
 
 _F = np.float32
 

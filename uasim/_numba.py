@@ -1,4 +1,4 @@
-"""The one module through which uasim imports numba, configured once.
+"""The one module through which uasim (scenes and flightsim alike) imports numba, configured once.
 
 Parallel kernels use numba's OpenMP threading layer. Left to choose, numba first probes for Intel TBB
 and, when the installed TBB is too old, prints a warning in every process before falling back to
