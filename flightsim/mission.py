@@ -133,6 +133,18 @@ class Mission:
         pts = np.vstack([np.asarray(self.origin_m)[None, :], self.route_m()])
         return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
 
+    def path_points_m(self, spacing_m: float = 8.0) -> np.ndarray:
+        """(K, 3) points along the straight legs from the origin through every target, at most
+        ``spacing_m`` metres apart, both ends of every leg included (the planned path, for a scene to
+        prepare its geometry along)."""
+        spacing_m = check_positive("spacing_m", spacing_m)
+        pts = np.vstack([np.asarray(self.origin_m, float)[None, :], self.route_m()])
+        out = [pts[:1]]
+        for a, b in zip(pts[:-1], pts[1:]):
+            n = max(1, math.ceil(float(np.linalg.norm(b - a)) / spacing_m))
+            out.append(a + (b - a) * (np.arange(1, n + 1)[:, None] / n))
+        return np.vstack(out)
+
     def check_inside(self, bounds_m) -> None:
         """Raise InputError naming the first waypoint (1-based) or start outside the scene bounds.
 

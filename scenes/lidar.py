@@ -458,9 +458,9 @@ class Lidar:
                 xyz = range_m[:, None] * dirs_w[echo_beam]
                 xyz += origins_w[echo_beam]
             else:
-                xyz = rotate_rows(np.take(pat.directions_s, echo_beam, axis=0), rot)
-                xyz *= range_m[:, None]
-                xyz += origins_w
+                xyz = np.empty((len(echo_beam), 3))
+                _beam_points_kernel(pat.directions_s, echo_beam, range_m, np.ascontiguousarray(rot),
+                                    np.ascontiguousarray(org), xyz, 0)
         else:
             xyz = np.take(pat.directions_s, echo_beam, axis=0)
             xyz *= range_m[:, None]
@@ -487,7 +487,9 @@ class Lidar:
             if moving:
                 misses = cfg.range_max_m * dirs_w[silent] + origins_w[silent]
             else:
-                misses = cfg.range_max_m * rotate_rows(np.take(pat.directions_s, silent, axis=0), rot) + origins_w
+                misses = np.empty((len(silent), 3))
+                _beam_points_kernel(pat.directions_s, silent, np.full(len(silent), float(cfg.range_max_m)),
+                                    np.ascontiguousarray(rot), np.ascontiguousarray(org), misses, 0)
         return _ScanResult(cloud, origin0, misses)
 
     def _returns_numpy(self, hits, valid, n_beams, ray_energy):
@@ -713,7 +715,7 @@ class LidarRangeSensor:
         """``(origin_w, endpoints_w, hit)`` of :meth:`sense` for a LIDAR without realism at a fixed pose:
         cast, then the hit points on each beam and the range_max points of the others. The same
         arrays as the full scan gives; None when the pose is not a rotation (the full scan handles it)."""
-        from scenes.raycast import is_rotation, rotate_rows
+        from scenes.raycast import is_rotation
 
         if not isinstance(rng, np.random.Generator):
             raise InputError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
@@ -725,19 +727,9 @@ class LidarRangeSensor:
             return None
         rays = _rays_kernel(pat.rays_s, np.ascontiguousarray(rot), org - scene.raw_offset_m)
         hits = scene.cast_unit_rays(rays, range_max_m=cfg.range_max_m, origins_w=org, raw_frame=True)
-        valid = hits.hit & (hits.t_m >= cfg.range_min_m) if cfg.range_min_m > 0 else hits.hit
-        returned = np.flatnonzero(valid)
-        silent = np.flatnonzero(~valid)
-        n_hit = len(returned)
-        endpoints = np.empty((len(valid), 3))
-        xyz = rotate_rows(np.take(pat.directions_s, returned, axis=0), rot)
-        xyz *= hits.t_m.take(returned).astype(np.float64)[:, None]
-        np.add(xyz, org, out=endpoints[:n_hit])
-        miss = rotate_rows(np.take(pat.directions_s, silent, axis=0), rot)
-        miss *= cfg.range_max_m
-        np.add(miss, org, out=endpoints[n_hit:])
-        hit = np.zeros(len(valid), bool)
-        hit[:n_hit] = True
+        endpoints, hit = _lean_endpoints_kernel(
+            hits.t_m, np.float32(cfg.range_min_m), float(cfg.range_max_m), pat.directions_s, np.ascontiguousarray(rot),
+            np.ascontiguousarray(org))
         return org.copy(), endpoints, hit
 
     def sense(self, world_from_body: np.ndarray, t_s: float, rng: np.random.Generator):
@@ -979,3 +971,45 @@ def _rays_kernel(dirs, rot, origin):  # pragma: no cover - compiled
         out[i, 4] = d0 * rot[1, 0] + d1 * rot[1, 1] + d2 * rot[1, 2]
         out[i, 5] = d0 * rot[2, 0] + d1 * rot[2, 1] + d2 * rot[2, 2]
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _beam_points_kernel(dirs, beams, range_m, rot, origin, out, row0):  # pragma: no cover - compiled
+    """``out[row0 + k] = rot @ dirs[beams[k]] * range_m[k] + origin``: world points on beam axes.
+
+    ``dirs`` (B, 3) float64 unit sensor-frame directions, ``beams`` (M,) int, ``range_m`` (M,) float64
+    metres, ``rot`` (3, 3) world from sensor, ``origin`` (3,) metres; ``out`` (K, 3) float64."""
+    for k in range(len(beams)):
+        b = beams[k]
+        d0, d1, d2 = dirs[b, 0], dirs[b, 1], dirs[b, 2]
+        r = range_m[k]
+        for i in range(3):
+            out[row0 + k, i] = (d0 * rot[i, 0] + d1 * rot[i, 1] + d2 * rot[i, 2]) * r + origin[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _lean_endpoints_kernel(t_m, range_min_m, range_max_m, dirs, rot, origin):  # pragma: no cover - compiled
+    """Endpoints of a one-ray-per-pulse scan: the hits (``range_min_m <= t_m < inf``, float32 compare)
+    at their range, in pulse order, then the other pulses at ``range_max_m``; and the hit flags."""
+    n = len(t_m)
+    returned = np.empty(n, np.int64)
+    silent = np.empty(n, np.int64)
+    n_hit = 0
+    n_miss = 0
+    for k in range(n):
+        t = t_m[k]
+        if t < np.inf and t >= range_min_m:
+            returned[n_hit] = k
+            n_hit += 1
+        else:
+            silent[n_miss] = k
+            n_miss += 1
+    out = np.empty((n, 3))
+    hit_range = np.empty(n_hit)
+    for k in range(n_hit):
+        hit_range[k] = np.float64(t_m[returned[k]])
+    _beam_points_kernel(dirs, returned[:n_hit], hit_range, rot, origin, out, 0)
+    _beam_points_kernel(dirs, silent[:n_miss], np.full(n_miss, range_max_m), rot, origin, out, n_hit)
+    hit = np.zeros(n, np.bool_)
+    hit[:n_hit] = True
+    return out, hit

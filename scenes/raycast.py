@@ -37,6 +37,7 @@ import numpy as np
 
 from scenes._open3d import o3d
 from scenes.materials import Material, default_material
+from uasim._numba import numba
 from uasim.errors import InputError
 
 __all__ = ["Hits", "InstancedMeshes", "Material", "PackedMeshes", "Scene", "SceneMesh"]
@@ -236,7 +237,10 @@ class InstancedMeshes:
                 continue
             sel = np.flatnonzero(pidx == p)
             n, nv, nf = len(sel), len(proto.vertices), len(proto.faces)
-            verts = np.einsum("nij,vj->nvi", lin[sel], proto.vertices) + trans[sel][:, None, :]
+            # A stack of small (nv, 3) @ (3, 3) products: several times faster than the einsum, and
+            # each one too small to wake OpenBLAS's threads (see _BLOCK_ROWS).
+            verts = np.matmul(proto.vertices, lin[sel].transpose(0, 2, 1))
+            verts += trans[sel][:, None, :]
             faces = proto.faces[None, :, :] + (np.arange(n, dtype=np.int64) * nv)[:, None, None]
             parts.append(
                 PackedMeshes(
@@ -276,19 +280,37 @@ class _LazyField:
         obj.__dict__[self.name] = value
 
 
-@dataclass(frozen=True)
 class _RawCast:
-    """What one cast_rays call answered, plus the label tables of the scene it ran on."""
+    """What one cast_rays call answered, plus the label tables of the scene it ran on.
 
-    origins_w: np.ndarray | None  # (N, 3) float64 (possibly a broadcast view), or None: from rays
-    rays: np.ndarray  # (N, 6) float32 as cast: origins shifted by offset_m, unit directions
-    offset_m: np.ndarray
-    t: np.ndarray  # (N,) float32 (inf on a miss)
-    hit: np.ndarray
-    primitive_ids: np.ndarray
-    normals: np.ndarray
-    bary: np.ndarray
-    tables: _Active
+    ``t`` is read at once; primitive ids, normals and barycentric coordinates stay Open3D tensors
+    until first read, so a sensor that needs ranges only does not pay for them.
+    """
+
+    __slots__ = ("origins_w", "rays", "offset_m", "t", "hit", "tables", "_answer", "_cache")
+
+    def __init__(self, origins_w, rays, offset_m, t, hit, answer, tables):
+        self.origins_w = origins_w  # (N, 3) float64 (possibly a broadcast view), or None: from rays
+        self.rays = rays  # (N, 6) float32 as cast: origins shifted by offset_m, unit directions
+        self.offset_m = offset_m
+        self.t = t  # (N,) float32 (inf on a miss)
+        self.hit = hit
+        self.tables = tables  # _Active
+        self._answer = answer  # the dict cast_rays returned (Open3D tensors, or numpy arrays)
+        self._cache = {}
+
+    def _field(self, key: str) -> np.ndarray:
+        value = self._cache.get(key)
+        if value is None:
+            value = self._answer[key]
+            if not isinstance(value, np.ndarray):
+                value = value.numpy()
+            self._cache[key] = value
+        return value
+
+    primitive_ids = property(lambda self: self._field("primitive_ids"))
+    normals = property(lambda self: self._field("primitive_normals"))
+    bary = property(lambda self: self._field("primitive_uvs"))
 
 
 class _RawSubset:
@@ -520,6 +542,16 @@ class _Active:
     reflectance: np.ndarray
     uv: np.ndarray | None
     triangle_count: int
+    # Per instancer layer: int8 (tile_count,) detail of each tile in this scene (0 absent, 1 low, 2 full).
+    detail: tuple = ()
+    # A prepared scene's (route points (K, 2) metres, reach m): see Scene.prepare.
+    route: tuple | None = None
+
+
+_DETAIL_CODE = {"low": 1, "full": 2}
+# Tilings whose grid rectangle has more cells than this keep no dense tile grid (the query check then
+# takes the dictionary path); a 32 km square forest in 64 m tiles has 250,000.
+_MAX_GRID_CELLS = 16_000_000
 
 
 class _Tiling:
@@ -549,6 +581,27 @@ class _Tiling:
         self.order = np.argsort(key, kind="stable")  # stable: instances stay in file order within a tile
         self.keys, self.starts, self.counts = np.unique(key[self.order], return_index=True, return_counts=True)
         self.tile_ix, self.tile_iy = self.keys // self.ny, self.keys % self.ny
+        self.grid = None  # (nx, ny) int32 tile index of each grid cell, -1 where no instance lies
+        if self.nx * self.ny <= _MAX_GRID_CELLS:
+            self.grid = np.full((self.nx, self.ny), -1, np.int32)
+            self.grid[self.tile_ix, self.tile_iy] = np.arange(self.tile_count, dtype=np.int32)
+
+    def covered(self, have: np.ndarray, lo_xy, hi_xy, range_m: float, lod_distance_m: float, exact: bool) -> bool:
+        """Whether a scene whose tiles have the details ``have`` (int8 per tile: 0 absent, 1 low, 2 full)
+        holds every tile :meth:`reach` would give for this query: at exactly the detail it asks for
+        (``exact``), or at that detail or finer."""
+        if self.tile_count == 0:
+            return True
+        if self.grid is None:
+            want = self.reach(np.asarray(lo_xy), np.asarray(hi_xy), range_m, lod_distance_m)
+            got = [int(have[t]) for t in want]
+            need = [_DETAIL_CODE[d] for d in want.values()]
+            return all((g == n) if exact else (g >= n) for g, n in zip(got, need))
+        return _covers_kernel(
+            self.grid, have, float(lo_xy[0]), float(lo_xy[1]), float(hi_xy[0]), float(hi_xy[1]), float(range_m),
+            float(lod_distance_m), float(self.pad_m), float(self.tile_size_m), float(self.origin_xy[0]),
+            float(self.origin_xy[1]), bool(exact),
+        )
 
     @property
     def tile_count(self) -> int:
@@ -628,6 +681,46 @@ def _instance_bounds(layer: InstancedMeshes, chunk: int = 65536) -> tuple[np.nda
         hi = np.maximum(hi, pts.reshape(-1, 3).max(axis=0))
         reach = max(reach, float(np.sqrt(((pts[:, :, :2] - trans[:, None, :2]) ** 2).sum(-1)).max()))
     return lo, hi, reach
+
+
+@numba.njit(cache=True, nogil=True)
+def _covers_kernel(grid, have, lo_x, lo_y, hi_x, hi_y, range_m, lod_m, pad_m, ts, ox, oy, exact):
+    """:meth:`_Tiling.covered` over the dense tile grid, with the arithmetic of :meth:`_Tiling.reach`."""
+    nx, ny = grid.shape
+    reach = range_m + pad_m
+    if math.isfinite(reach):
+        ix0 = max(0, math.floor((lo_x - reach - ox) / ts))
+        ix1 = min(nx - 1, math.floor((hi_x + reach - ox) / ts))
+        iy0 = max(0, math.floor((lo_y - reach - oy) / ts))
+        iy1 = min(ny - 1, math.floor((hi_y + reach - oy) / ts))
+    else:
+        ix0, ix1, iy0, iy1 = 0, nx - 1, 0, ny - 1
+    for ix in range(ix0, ix1 + 1):
+        cx0 = ox + ix * ts
+        dx = max(0.0, max(cx0 - hi_x, lo_x - (cx0 + ts)))
+        for iy in range(iy0, iy1 + 1):
+            t = grid[ix, iy]
+            if t < 0:
+                continue
+            cy0 = oy + iy * ts
+            dy = max(0.0, max(cy0 - hi_y, lo_y - (cy0 + ts)))
+            dist = math.hypot(dx, dy) - pad_m
+            if not dist <= range_m:
+                continue
+            need = 2 if dist <= lod_m else 1
+            got = have[t]
+            if (got != need) if exact else (got < need):
+                return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_route_kernel(route_xy, cx, cy, half_diag, slack):
+    """Whether a box of centre (cx, cy) and half-diagonal ``half_diag`` lies within ``slack`` of a route point."""
+    for k in range(len(route_xy)):
+        if math.hypot(route_xy[k, 0] - cx, route_xy[k, 1] - cy) + half_diag <= slack:
+            return True
+    return False
 
 
 class _InstanceNames(Mapping):
@@ -819,6 +912,7 @@ class Scene:
         self._cache_triangles = 0
         self._active: _Active | None = None
         self._clearance_active: _Active | None = None
+        self._prepared: _Active | None = None  # see prepare()
         self._pin_depth = 0  # > 0 inside pin_geometry()
         self._pin_tiles: dict | None = None  # tile -> detail the pinned queries have used
         self.tile_builds = 0  # how many tiles' triangles were built (cache misses), for tests and benchmarks
@@ -895,12 +989,23 @@ class Scene:
         their range do not force each other's scene to be rebuilt (Open3D also builds a separate
         closest-point structure on a scene's first distance query).
         """
-        if self._layers and len(points_w):
+        query = bool(self._layers) and len(points_w) > 0
+        if query:
             lo, hi = box if box is not None else _bbox(points_w)
-            needed = self._needed(lo, hi, range_m)
-        else:
-            needed = {}
         clearance = slot == "clearance"
+        act = self._clearance_active if clearance else self._active
+        if not self._pin_depth or clearance:
+            # Unpinned: decide from the dense tile grids, without building the dictionary of needed tiles.
+            if act is not None and (not query or self._covers(act, lo, hi, range_m, exact=True)):
+                return act  # tiles the current scene has beyond what is needed are out of reach
+            prepared = self._prepared
+            if prepared is not None and (not query or self._prepared_covers(lo, hi, range_m)):
+                if clearance:
+                    self._clearance_active = prepared
+                else:
+                    self._active = prepared
+                return prepared
+        needed = self._needed(lo, hi, range_m) if query else {}
         if self._pin_depth and not clearance:
             if self._pin_tiles is not None:
                 # Pinned: keep the detail the pinned queries chose; tiles they lacked join at this query's.
@@ -909,14 +1014,13 @@ class Scene:
                     grown.setdefault(k, v)
                 needed = grown
             self._pin_tiles = needed
-        act = self._clearance_active if clearance else self._active
-        if act is not None and all(act.tiles.get(k) == v for k, v in needed.items()):
-            return act  # tiles the current scene has beyond what is needed are out of reach
+            if act is not None and all(act.tiles.get(k) == v for k, v in needed.items()):
+                return act
         if clearance:
             self._clearance_active = None
         else:
             self._active = None  # drop the old Open3D scene before building the new one
-        if self._layers and len(points_w) and not self._pin_depth:
+        if query and not self._pin_depth:
             # Build with a margin of half a tile so a moving sensor reuses the scene for a while. The
             # extra tiles lie beyond this query's reach (they cannot change its answer), and a later
             # query reuses the scene only if every tile it needs is there at the detail it needs.
@@ -929,12 +1033,78 @@ class Scene:
             self._active = built
         return built
 
-    def _build_active(self, needed: dict) -> _Active:
-        """One Open3D scene of the static geometry and the ``needed`` tiles at their detail."""
+    def _covers(self, act: _Active, lo: np.ndarray, hi: np.ndarray, range_m: float, *, exact: bool) -> bool:
+        """Whether ``act`` holds every tile a query of ``range_m`` from the box [lo, hi] needs: at exactly
+        the needed detail (``exact``) or at least at it."""
+        return all(
+            tiling.covered(act.detail[li], lo, hi, range_m, self.lod_distance_m, exact)
+            for li, tiling in enumerate(self._layers)
+        )
+
+    def prepare(self, points_w, range_m: float, *, max_triangles: int = 3_000_000) -> bool:
+        """Build one Open3D scene, kept from now on, for the queries a caller expects near ``points_w``.
+
+        ``points_w`` (N, 3) metres: where queries will come from (a planned route sampled every few
+        metres, say); ``range_m``: how far they reach (a sensor's range plus the distance the vehicle
+        may stray from the route). The prepared scene holds the static geometry and, in full detail,
+        every instance that may have geometry within ``range_m`` of a point (in plan view). An unpinned
+        cast or clearance query of range r whose points all lie within ``range_m - r`` of one prepared
+        point is answered from it (by the triangle inequality it holds everything the query can
+        reach), in full detail even where the query alone would take the low-detail variant; any
+        other query builds its own scene as it would without one. So an answer depends on the query
+        and the prepared points only, never on which queries came before, and a flight along the
+        route builds its Open3D geometry once instead of at every tile change.
+
+        Nothing is built (False is returned) when the scene would hold more than ``max_triangles``
+        triangles; True when it was built. Calling it again replaces the prepared scene.
+        """
+        from scipy.spatial import cKDTree
+
+        points_w = _as_points("points_w", points_w)
+        range_m = _as_length("range_m", range_m)
+        if not math.isfinite(range_m):
+            raise InputError(f"range_m must be finite, got {range_m}")
+        self._prepared = None
+        if not len(points_w):
+            return False
+        route_xy = np.ascontiguousarray(points_w[:, :2])
+        tree = cKDTree(route_xy)
+        chosen, triangles = [], self._static.triangle_count if self._static is not None else 0
+        for tiling in self._layers:
+            layer = tiling.layer
+            base_xy = layer.positions @ layer.world_from_instancer[:2, :3].T + layer.world_from_instancer[:2, 3]
+            dist, _ = tree.query(base_xy, distance_upper_bound=range_m + tiling.pad_m)
+            index = np.flatnonzero(np.isfinite(dist))
+            per_proto = np.array([p.triangle_count for p in layer.prototypes_full], np.int64)
+            triangles += int(per_proto[layer.proto_indices[index]].sum()) if len(index) else 0
+            chosen.append(index)
+        if triangles > max_triangles:
+            return False
+        extra = [
+            _Geometry.from_packed(tiling.layer.build(index, "full"), self.raw_offset_m)
+            for tiling, index in zip(self._layers, chosen) if len(index)
+        ]
+        self._prepared = self._build_active({}, extra=extra, route=(route_xy, range_m))
+        if self._prepared.scene is not None:  # Open3D builds its BVH on the first query: build it now
+            self._prepared.scene.test_occlusions(o3d.core.Tensor.from_numpy(np.array([[0, 0, 0, 0, 0, 1]], np.float32)))
+        return True
+
+    def _prepared_covers(self, lo: np.ndarray, hi: np.ndarray, range_m: float) -> bool:
+        """Whether the prepared scene holds everything a query of ``range_m`` from the box [lo, hi] reaches."""
+        route_xy, reach_m = self._prepared.route
+        slack = reach_m - range_m
+        if not slack >= 0:
+            return False
+        cx, cy = 0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])
+        half_diag = 0.5 * math.hypot(hi[0] - lo[0], hi[1] - lo[1])
+        return _near_route_kernel(route_xy, float(cx), float(cy), float(half_diag), float(slack))
+
+    def _build_active(self, needed: dict, *, extra: Sequence[_Geometry] = (), route=None) -> _Active:
+        """One Open3D scene of the static geometry, the ``needed`` tiles at their detail and ``extra``."""
         keys = sorted(needed)
         geoms = ([self._static] if self._static is not None else []) + [
             self._tile_geometry((li, tile, needed[(li, tile)])) for li, tile in keys
-        ]
+        ] + list(extra)
         counts = [g.triangle_count for g in geoms]
         total = int(sum(counts))
         scene = None
@@ -960,6 +1130,8 @@ class Scene:
             reflectance=self._reflectance_lut[material_id],
             uv=np.concatenate([g.uv for g in geoms] + [np.full((1, 3, 2), np.nan, np.float32)]) if has_uv else None,
             triangle_count=total,
+            detail=tuple(self._detail_array(li, needed) for li in range(len(self._layers))),
+            route=route,
         )
         keep = {(li, tile, needed[(li, tile)]) for li, tile in keys}
         for other in (self._active, self._clearance_active):  # the other slot's tiles stay cached too
@@ -967,6 +1139,13 @@ class Scene:
                 keep |= {(li, tile, detail) for (li, tile), detail in other.tiles.items()}
         self._evict(keep)
         return built
+
+    def _detail_array(self, layer: int, needed: dict) -> np.ndarray:
+        detail = np.zeros(self._layers[layer].tile_count, np.int8)
+        for (li, tile), d in needed.items():
+            if li == layer:
+                detail[tile] = _DETAIL_CODE[d]
+        return detail
 
     @contextlib.contextmanager
     def pin_geometry(self) -> Iterator[Scene]:
@@ -1102,10 +1281,7 @@ class Scene:
         else:
             hit = (t <= range_max) & (t < np.inf)
             t_m = np.where(hit, t, np.float32(np.inf))
-        raw = _RawCast(
-            origins, rays, self.raw_offset_m, t, hit, ans["primitive_ids"].numpy(), ans["primitive_normals"].numpy(),
-            ans["primitive_uvs"].numpy(), act,
-        )
+        raw = _RawCast(origins, rays, self.raw_offset_m, t, hit, ans, act)
         return Hits(t_m, hit, _reflectance_lut=self._reflectance_lut, _albedo_lut=self._albedo_lut, _raw=raw)
 
     def _misses(self, n: int) -> Hits:

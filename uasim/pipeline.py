@@ -215,6 +215,20 @@ def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = 
     return run
 
 
+def _prepare_scene(scene, mission, aircraft, range_sensors) -> bool:
+    """Build the scene's ray-casting geometry once along the mission's planned path (Scene.prepare).
+
+    Queries reach as far as the longest sensor range (at least the clearance query's first pass) from
+    the vehicle, and the vehicle strays from the straight legs by about a turn radius at full bank
+    (corner overshoot, avoidance arcs); queries beyond that build their own geometry as without it.
+    """
+    from scenes.raycast import CLEARANCE_FIRST_PASS_M
+
+    reach_m = max([float(s.range_max_m) for s in range_sensors] + [CLEARANCE_FIRST_PASS_M])
+    stray_m = aircraft.turn_radius_m(mission.airspeed_mps)
+    return scene.prepare(mission.path_points_m(), reach_m + stray_m)
+
+
 def _fly(config, aircraft, mission, sensor_configs, scene, forest_bytes, flight_seq, progress) -> FlightRun:
     from flightsim.protocols import SensorLoad
     from flightsim.simulate import simulate
@@ -233,6 +247,8 @@ def _fly(config, aircraft, mission, sensor_configs, scene, forest_bytes, flight_
 
     rng = np.random.default_rng(flight_seq)
     t0 = time.perf_counter()
+    _prepare_scene(scene, mission, aircraft, range_sensors)
+    prepare_s = time.perf_counter() - t0
     result = simulate(
         aircraft, mission, range_sensors=range_sensors, loads=loads, nav_sensors=nav, clearance=scene,
         config=config.sim, rng=rng, progress=progress,
@@ -266,7 +282,7 @@ def _fly(config, aircraft, mission, sensor_configs, scene, forest_bytes, flight_
         sensor_range_m=range_m,
         forest_usd=forest_bytes,
         nav_log=dict(result.nav_log),
-        timings_s={"flight": flight_s},
+        timings_s={"flight": flight_s, "prepare": prepare_s},
     )
 
 

@@ -151,3 +151,19 @@ def test_bounds_check_accepts_3d_bounds_and_checks_the_start():
         m.check_inside((-500, -500, -10, 500, 500, 40))
     with pytest.raises(InputError, match="bounds_m must be"):
         m.check_inside((0, 0, 1))
+
+
+def test_path_points_follow_the_legs_at_most_spacing_apart():
+    from uasim.pipeline import default_fly_mission
+
+    mission = default_fly_mission()
+    pts = mission.path_points_m(8.0)
+    corners = np.vstack([np.asarray(mission.origin_m)[None], mission.route_m()])
+    steps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    assert steps.max() <= 8.0 + 1e-9 and steps.min() > 0
+    # every corner is a point, in order, and the path length is the legs' length
+    index = [int(np.flatnonzero(np.all(np.isclose(pts, c), axis=1))[0]) for c in corners[:-1]]
+    assert index == sorted(index) and np.allclose(pts[-1], corners[-1])
+    assert steps.sum() == pytest.approx(mission.route_length_m())
+    with pytest.raises(InputError, match=r"spacing_m must be > 0, got 0"):
+        mission.path_points_m(0.0)

@@ -71,7 +71,8 @@ def _random_hits(rng, n_beams, n_sub, n_tri=50):
     tables = _Active(None, {}, np.r_[rng.integers(0, 9, n_tri), -1].astype(np.int64),
                      np.r_[rng.integers(0, 4, n_tri), -1].astype(np.int32), np.zeros(n_tri + 1, np.int32),
                      reflectance, None, n_tri)
-    raw = _RawCast(None, rays, np.zeros(3), t, hit, prim, normals, np.zeros((n, 2), np.float32), tables)
+    answer = {"primitive_ids": prim, "primitive_normals": normals, "primitive_uvs": np.zeros((n, 2), np.float32)}
+    raw = _RawCast(None, rays, np.zeros(3), t, hit, answer, tables)
     return Hits(t.copy(), hit, _reflectance_lut=np.zeros(1, np.float32), _albedo_lut=np.zeros((1, 3), np.float32),
                 _raw=raw)
 

@@ -262,3 +262,78 @@ def test_gf_quaternion_order_assumption():
     # the loader reads (i, j, k, real) from Gf quaternion arrays; pin it
     q = np.asarray(Vt.QuathArray([Gf.Quath(0.5, 0.1, 0.2, 0.3)]), np.float64)
     np.testing.assert_allclose(q[0], [0.1, 0.2, 0.3, 0.5], atol=1e-3)
+
+
+# -- Scene.prepare: one Open3D scene along a planned route --------------------------------------------
+
+
+def _route(n: int = 12):
+    """A straight west-east route through the forest at 1.5 m, 4 m between points."""
+    return np.column_stack([np.linspace(-22.0, 22.0, n), np.zeros(n), np.full(n, 1.5)])
+
+
+def test_prepared_scene_answers_queries_near_the_route_exactly(forest):
+    path, xy, ids = forest
+    # Reference: no tiles reused, every tree in full detail (lod beyond the forest).
+    reference = load_scene(path, tile_size_m=16.0, lod_distance_m=1000.0)
+    scene = load_scene(path, tile_size_m=16.0, lod_distance_m=5.0)  # alone, far trees would be low detail
+    assert scene.prepare(_route(), 17.0)  # clearance's first pass reaches 16 m
+    builds = scene.scene_builds
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(500, 3))
+    for origin in ([-20.0, 0.5, 1.5], [3.0, -1.0, 1.5], [21.0, 1.0, 2.0]):
+        got = scene.cast(origin, d, range_max_m=8.0)  # within 17 - 8 m of a route point: prepared
+        want = reference.cast(origin, d, range_max_m=8.0)
+        # The same triangles in another Embree scene: ranges to the float32 rounding of the hit
+        assert (got.hit == want.hit).all() and 0 < got.hit.sum() < len(d)
+        np.testing.assert_allclose(got.t_m[got.hit], want.t_m[want.hit], rtol=1e-6)
+        np.testing.assert_allclose(got.normal_w, want.normal_w, atol=1e-6)
+        for name in ("instance_id", "class_id"):
+            assert getattr(got, name).tobytes() == getattr(want, name).tobytes()
+    for p in ([[-10.0, 0.5, 1.5]], [[10.0, -0.5, 3.0]]):  # clearance's first pass reaches 16 m
+        np.testing.assert_allclose(scene.clearance_m(p), reference.clearance_m(p), rtol=1e-6)
+    assert scene.scene_builds == builds  # no scene built after prepare()
+
+
+def test_prepared_scene_holds_the_instances_within_reach(forest):
+    path, xy, ids = forest
+    scene = load_scene(path, tile_size_m=16.0)
+    route = _route()
+    assert scene.prepare(route, 6.0)
+    pad = scene._layers[0].pad_m  # the trunk radius: the largest base-to-geometry distance
+    near = np.min(np.linalg.norm(xy[:, None, :] - route[None, :, :2], axis=2), axis=1) <= 6.0 + pad
+    # every chosen trunk plus the 2 terrain triangles; fewer than the whole forest
+    assert scene._prepared.triangle_count == near.sum() * triangles_of(32) + 2
+    assert 0 < near.sum() < len(xy) / 2
+    assert set(np.unique(scene._prepared.instance[:-1])) == set(ids[near]) | {ids.max() + 1}
+
+
+def test_queries_beyond_the_prepared_reach_build_their_own_scene(forest):
+    path, xy, ids = forest
+    scene = load_scene(path, tile_size_m=16.0, lod_distance_m=10.0)
+    plain = load_scene(path, tile_size_m=16.0, lod_distance_m=10.0)
+    assert scene.prepare(_route(), 10.0)
+    builds = scene.scene_builds
+    d = np.random.default_rng(4).normal(size=(300, 3))
+    for origin, range_m in (([0.0, 25.0, 1.5], 4.0), ([0.0, 0.0, 1.5], 30.0)):  # too far off, too long
+        got = scene.cast(origin, d, range_max_m=range_m)
+        want = plain.cast(origin, d, range_max_m=range_m)  # the same tiles at the same detail
+        assert got.t_m.tobytes() == want.t_m.tobytes()
+        assert got.instance_id.tobytes() == want.instance_id.tobytes()
+    assert scene.scene_builds == builds + 2
+    # back near the route: the prepared scene again, whatever came before
+    scene.cast([0.0, 0.0, 1.5], d, range_max_m=5.0)
+    assert scene.scene_builds == builds + 2
+
+
+def test_prepare_limits_and_bad_input(forest):
+    path, *_ = forest
+    scene = load_scene(path, tile_size_m=16.0)
+    assert not scene.prepare(_route(), 12.0, max_triangles=1000)  # too big: nothing prepared
+    assert scene._prepared is None
+    with pytest.raises(InputError, match=r"range_m must be >= 0, got -1"):
+        scene.prepare(_route(), -1.0)
+    with pytest.raises(InputError, match=r"range_m must be finite, got inf"):
+        scene.prepare(_route(), np.inf)
+    with pytest.raises(InputError, match=r"points_w must have shape \(N, 3\)"):
+        scene.prepare([[0.0, 1.0]], 5.0)
