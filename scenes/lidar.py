@@ -832,12 +832,22 @@ def _returns_kernel(t_m, valid, hit, prim, normals, rays, refl_tab, inst_tab, cl
     zero_f = np.float32(0.0)
     n_out = 0
     for b in range(n_beams):
+        for s in range(n_sub):  # a pulse into open sky returns nothing: skip it at once
+            if valid[s * n_beams + b]:
+                break
+        else:
+            continue
         near = inf
         far = zero_f
         for s in range(n_sub):
             i = s * n_beams + b
-            r = t_m[i] if valid[i] else inf
-            tri = prim[i] if hit[i] else n_tri
+            if not valid[i]:  # what the formulas below give without a valid hit: no range, no energy
+                tv[s] = inf
+                ev[s] = zero_f
+                wv[s] = zero_f
+                continue
+            r = t_m[i]
+            tri = prim[i]  # a valid ray hit a triangle
             dot = normals[i, 0] * rays[i, 3] + normals[i, 1] * rays[i, 4] + normals[i, 2] * rays[i, 5]
             gain = ref_m / r
             gain = gain * gain
@@ -849,12 +859,11 @@ def _returns_kernel(t_m, valid, hit, prim, normals, rays, refl_tab, inst_tab, cl
                 e = e * sub_energy[s]
             tv[s] = r
             ev[s] = e
-            r0 = r if valid[i] else zero_f
-            wv[s] = r0 * e
+            wv[s] = r * e
             if r < near:
                 near = r
-            if r0 > far:
-                far = r0
+            if r > far:
+                far = r
         if not near < inf:
             continue
         n_echo = 0

@@ -290,7 +290,9 @@ class _RawCast:
     __slots__ = ("origins_w", "rays", "offset_m", "t", "hit", "tables", "_answer", "_cache")
 
     def __init__(self, origins_w, rays, offset_m, t, hit, answer, tables):
-        self.origins_w = origins_w  # (N, 3) float64 (possibly a broadcast view), or None: from rays
+        # (N, 3) float64 (possibly a broadcast view), (1, 3) for one origin shared by N rays, or None:
+        # the origins are those of the rays
+        self.origins_w = origins_w
         self.rays = rays  # (N, 6) float32 as cast: origins shifted by offset_m, unit directions
         self.offset_m = offset_m
         self.t = t  # (N,) float32 (inf on a miss)
@@ -334,6 +336,8 @@ class _RawSubset:
         o = self._parent.origins_w
         if o is None:
             return None
+        if len(o) == 1 and len(self._parent.t) != 1:  # one shared origin (a single row): keep it
+            return o
         if o.ndim == 2 and o.strides[0] == 0 and len(o):  # one shared origin: stay a broadcast view
             return np.broadcast_to(o[0], (len(self._index), 3))
         return self._gather("origins_w")
@@ -775,6 +779,9 @@ def _rows(a: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 def _bbox(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) of (N, 3) points, column by column (10x faster than an axis-0 reduction)."""
+    if len(points) == 1:
+        p = np.array(points[0], np.float64)
+        return p, p
     cols = [points[:, i] for i in range(3)]
     return np.array([c.min() for c in cols], np.float64), np.array([c.max() for c in cols], np.float64)
 
@@ -825,7 +832,22 @@ def homogeneous(directions: np.ndarray) -> np.ndarray:
 def is_rotation(rotation: np.ndarray) -> bool:
     """Whether a (3, 3) matrix is orthonormal to 1e-9, so that it keeps unit vectors unit."""
     r = np.asarray(rotation, np.float64)
-    return bool(np.abs(r.T @ r - np.eye(3)).max() <= 1e-9)
+    if r.shape != (3, 3):
+        return False
+    return bool(_is_rotation_kernel(np.ascontiguousarray(r)))
+
+
+@numba.njit(cache=True, nogil=True)
+def _is_rotation_kernel(r):  # pragma: no cover - compiled
+    """max |r^T r - I| <= 1e-9 (False for NaN)."""
+    worst = 0.0
+    for i in range(3):
+        for j in range(3):
+            dot = r[0, i] * r[0, j] + r[1, i] * r[1, j] + r[2, i] * r[2, j]
+            err = abs(dot - (1.0 if i == j else 0.0))
+            if not err <= worst:
+                worst = err
+    return worst <= 1e-9
 
 
 def rotate_rows(v: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -996,9 +1018,9 @@ class Scene:
         act = self._clearance_active if clearance else self._active
         if not self._pin_depth or clearance:
             # Unpinned: decide from the dense tile grids, without building the dictionary of needed tiles.
-            if act is not None and (not query or self._covers(act, lo, hi, range_m, exact=True)):
-                return act  # tiles the current scene has beyond what is needed are out of reach
             prepared = self._prepared
+            if act is not None and act is not prepared and (not query or self._covers(act, lo, hi, range_m, exact=True)):
+                return act  # tiles the current scene has beyond what is needed are out of reach
             if prepared is not None and (not query or self._prepared_covers(lo, hi, range_m)):
                 if clearance:
                     self._clearance_active = prepared
@@ -1243,7 +1265,7 @@ class Scene:
         if origins_w is not None:
             o = np.asarray(origins_w, np.float64)
             if o.shape == (3,):
-                box, origins = (o, o), np.broadcast_to(o, (n, 3))
+                box, origins = (o, o), o[None, :]  # one row: point_w broadcasts it
             elif o.shape == (n, 3):
                 box, origins = (_bbox(o) if n else None), o
             else:

@@ -85,10 +85,13 @@ def _random_hits(rng, n_beams, n_sub, n_tri=50):
     dict(beam_divergence_mrad=3.0, subrays=7, returns="last", echo_separation_m=0.05),
     dict(beam_divergence_mrad=9.0, subrays=19, returns="strongest", min_return_intensity=0.002),
     dict(beam_divergence_mrad=9.0, subrays=61, returns="all", max_returns=15),
+    # 7,200 pulses: several of the kernel's parallel chunks, compacted in pulse order
+    dict(beam_divergence_mrad=3.0, subrays=7, returns="all", max_returns=3, horizontal_resolution_deg=0.2),
 ])
 def test_returns_kernel_equals_numpy(case):
     rng = np.random.default_rng(len(str(case)))
-    cfg = LidarConfig(channels=4, vertical_fov_deg=(-10.0, 10.0), horizontal_resolution_deg=2.0, **case)
+    case = {"horizontal_resolution_deg": 2.0, **case}
+    cfg = LidarConfig(channels=4, vertical_fov_deg=(-10.0, 10.0), **case)
     lidar = Lidar(cfg)
     pat = lidar._pattern(0.0)
     n_beams, n_sub = len(pat.directions_s), len(pat.energy)
