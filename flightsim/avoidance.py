@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 
 from flightsim.atmosphere import G0_MPS2
 from flightsim.mapping import OccupancyGrid
+from uasim._numba import numba
 from uasim.config import check_positive, check_range
 from uasim.errors import InputError
 
@@ -163,6 +164,14 @@ class ArcAvoidance:
         y = y_m + chord * np.sin(mid) + vt_str * np.sin(psi)
         return x, y
 
+    def _path_clearance(self, x_m: float, y_m: float, psi_rad: float, v_mps: float, bank_rad: float, n_use: int,
+                        occ: np.ndarray) -> float:
+        """Smallest distance (m) from the :meth:`_path` samples to the points ``occ`` (K, 2): the compiled
+        :func:`_path_clearance_kernel`, the same numbers as ``_min_distance(*self._path(...), occ).min()``."""
+        _, t_arc, vt_arc, vt_str = self._time_terms(v_mps)
+        w = float((G0_MPS2 * np.tan(np.array((bank_rad,))) / v_mps)[0])  # numpy's tan, as in predict_arcs
+        return _path_clearance_kernel(occ, float(x_m), float(y_m), float(psi_rad), w, t_arc, vt_arc, vt_str, n_use)
+
     def _fan(self, x_m: float, y_m: float, psi_rad: float, v_mps: float, n_use: int):
         """The candidate paths (A, n_use) and headings from the pose; the body-frame fan is cached per speed."""
         if self._fan_key != v_mps:
@@ -202,8 +211,7 @@ class ArcAvoidance:
             return guidance_bank_rad, False
         g_bank = min(max(guidance_bank_rad, -self.max_bank_rad), self.max_bank_rad)
         # The guidance's own path first: most decisions end here.
-        gx, gy = self._path(x_m, y_m, psi_rad, v_mps, g_bank, n_use)
-        g_clear = float(_min_distance(gx, gy, occ).min())
+        g_clear = self._path_clearance(x_m, y_m, psi_rad, v_mps, g_bank, n_use, occ)
         needed = r_inf + (cfg.hysteresis_m if self.overriding else 0.0)
         self.last_clearance_m = g_clear
         if g_clear >= needed:
@@ -219,7 +227,7 @@ class ArcAvoidance:
         order = np.lexsort((np.abs(self.banks_rad), np.round(err, 9)))
         arc_dist = {}
         for a in order.tolist():
-            dist = _min_distance(xs[a], ys[a], occ)  # (n_use,)
+            dist = _min_distance_kernel(xs[a], ys[a], occ)  # (n_use,)
             if float(dist.min()) >= r_inf:
                 bank = float(self.banks_rad[a])
                 break
@@ -257,3 +265,53 @@ def _min_distance(xs: np.ndarray, ys: np.ndarray, occ: np.ndarray) -> np.ndarray
         return np.sqrt(d2.min(axis=0)).reshape(shape)
     dist, _ = cKDTree(occ).query(np.column_stack([px, py]))
     return dist.reshape(shape)
+
+
+# ---- compiled paths (numba) -----------------------------------------------------------------------
+# The same float64 operations in the same order as the numpy functions above (no fastmath). Sine and
+# cosine are the C library's (math.sin / math.cos), which numpy's float64 sin and cos agree with on the
+# x86-64 builds we run (the tests compare the two bit for bit); the tangent stays numpy's, computed by the
+# caller, because numpy's SIMD float64 tan differs from the C library's in the last bit.
+_SINC_EPS = float(np.finfo(float).eps)  # np.sinc's stand-in for a zero argument
+
+
+@numba.njit(cache=True, nogil=True)
+def _min_distance_kernel(px, py, occ):  # pragma: no cover - compiled
+    """:func:`_min_distance` for 1-D ``px``, ``py`` (n,) by the dense formula: sqrt of the smallest
+    squared distance, (n,) metres."""
+    n = px.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = math.sqrt(_nearest_d2(occ, px[k], py[k], np.inf))
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_d2(occ, x, y, best):  # pragma: no cover - compiled
+    """The smaller of ``best`` and the squared distance (m^2) from (x, y) to the nearest row of ``occ``."""
+    for j in range(occ.shape[0]):
+        dx = occ[j, 0] - x
+        dy = occ[j, 1] - y
+        d2 = dx * dx + dy * dy
+        if d2 < best:
+            best = d2
+    return best
+
+
+@numba.njit(cache=True, nogil=True)
+def _path_clearance_kernel(occ, x_m, y_m, psi_rad, w, t_arc, vt_arc, vt_str, n_use):  # pragma: no cover - compiled
+    """``_min_distance(*ArcAvoidance._path(...), occ).min()`` in one pass: the path of turn rate ``w``
+    (rad/s) at the first ``n_use`` sample times (the cached terms of ArcAvoidance._time_terms), metres."""
+    best = np.inf
+    for k in range(n_use):
+        half = 0.5 * w * t_arc[k]
+        arg = np.pi * (half / np.pi)  # np.sinc(half / pi) = sin(pi x) / (pi x)
+        if arg == 0.0:
+            arg = _SINC_EPS
+        chord = vt_arc[k] * (math.sin(arg) / arg)
+        mid = psi_rad + half
+        psi = psi_rad + w * t_arc[k]
+        x = x_m + chord * math.cos(mid) + vt_str[k] * math.cos(psi)
+        y = y_m + chord * math.sin(mid) + vt_str[k] * math.sin(psi)
+        best = _nearest_d2(occ, x, y, best)
+    return math.sqrt(best)

@@ -26,9 +26,11 @@ kinematics and power use the state's phi. Airspeed works the same way with ``air
 flight-path angle is always the commanded one.
 
 Speed: :meth:`PointMassModel.derivatives` runs on Python floats (``math``) and allocates only the array
-it returns. The simulation loop uses :meth:`PointMassModel.derivatives_scalar` (the same arithmetic on a
-sequence of floats and the three commands, returning a tuple) with the tuple integrators of
-:mod:`flightsim.integrators`, so a step allocates no array at all.
+it returns. :meth:`PointMassModel.derivatives_scalar` is the same arithmetic on a sequence of floats and
+the three commands, returning a tuple, for the tuple integrators of :mod:`flightsim.integrators`. The
+simulation loop steps with :meth:`PointMassModel.step_scalar`: one compiled call (numba) per step that
+repeats exactly what those integrators do with ``derivatives_scalar`` (same operations, same order, the
+C library's sin, cos, tan, exp and pow as Python's ``math`` uses), so the same numbers bit for bit.
 """
 
 from __future__ import annotations
@@ -39,8 +41,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightsim.aircraft import Aircraft
-from flightsim.atmosphere import G0_MPS2, density_scalar_kg_m3
-from flightsim.power import PowerBreakdown, power_scalar
+from flightsim.atmosphere import (
+    ALTITUDE_MAX_M,
+    ALTITUDE_MIN_M,
+    G0_MPS2,
+    LAPSE_K_M,
+    P0_PA,
+    P11_PA,
+    R_AIR_J_KG_K,
+    T0_K,
+    T11_K,
+    TROPOPAUSE_M,
+    _EXPONENT,
+    density_scalar_kg_m3,
+)
+from flightsim.integrators import get_scalar_integrator
+from flightsim.power import PowerBreakdown, power_scalar, power_scalar_kernel
+from uasim._numba import numba
 from uasim.config import check_finite, check_positive, check_range
 from uasim.errors import InputError
 
@@ -48,6 +65,8 @@ __all__ = ["STATE", "Controls", "PointMassModel"]
 
 STATE = ("x_m", "y_m", "z_m", "psi_rad", "energy_j", "phi_rad", "v_mps")
 IX, IY, IZ, IPSI, IENERGY, IPHI, IV = range(len(STATE))
+# Integrator names of step_scalar, as the kernel's codes.
+_STEP_CODES = {"rk4": 0, "euler": 1}
 
 _HALF_PI = 0.5 * math.pi
 
@@ -111,6 +130,10 @@ class PointMassModel:
             aircraft.induced_drag_factor,
             aircraft.propulsive_efficiency,
             self.sensor_power_w,
+        )
+        # ... and as the compiled step's parameter array (order read by _deriv_kernel).
+        self._kernel_params = np.array(
+            (self.total_mass_kg, self.site_altitude_m, self.bank_lag_s, self.airspeed_lag_s, *self._coeffs), dtype=float
         )
 
     # -- state helpers ------------------------------------------------------------------------------
@@ -189,6 +212,38 @@ class PointMassModel:
             dv,
         )
 
+    def step_scalar(
+        self,
+        state,
+        bank_rad: float,
+        flight_path_rad: float,
+        airspeed_mps: float,
+        wind_w,
+        dt_s: float,
+        integrator: str = "rk4",
+    ) -> list[float]:
+        """The state (a list of 7 floats) ``dt_s`` seconds on under constant commands and wind.
+
+        One compiled call (:func:`_step_kernel`) that gives bit for bit what
+        ``get_scalar_integrator(integrator)`` gives with :meth:`derivatives_scalar`; where that would
+        raise (airspeed, bank or altitude out of range at some stage) it is run to raise the same error.
+        """
+        code = _STEP_CODES.get(integrator)
+        if code is not None and dt_s > 0:
+            x, y, z, psi, energy, phi, v = state
+            wx, wy, wz = wind_w
+            out = _step_kernel(float(x), float(y), float(z), float(psi), float(energy), float(phi), float(v),
+                               float(bank_rad), float(flight_path_rad), float(airspeed_mps), float(wx), float(wy),
+                               float(wz), float(dt_s), code, self._kernel_params)
+            if out[7]:
+                return list(out[:7])
+        # An unknown integrator, a bad step or a state the model refuses: the Python step raises the error.
+        integrate = get_scalar_integrator(integrator)
+        return integrate(
+            lambda t, s: self.derivatives_scalar(s, bank_rad, flight_path_rad, airspeed_mps, wind_w),
+            0.0, list(state), dt_s,
+        )
+
     def power_scalar(self, state, bank_rad: float, flight_path_rad: float, airspeed_mps: float) -> tuple[float, float]:
         """``(total_w, cl)`` of :meth:`power` on Python floats: ``state`` a sequence of 7 floats and the
         three commands (rad, rad, m/s) given directly (the lags decide, as there, which values are flown)."""
@@ -214,3 +269,85 @@ class PointMassModel:
         return PowerBreakdown(
             total_w=total, propulsion_w=prop, sensor_w=p_sensor, thrust_n=thrust, drag_n=drag, cl=cl
         )
+
+
+# ---- the compiled step (numba) --------------------------------------------------------------------
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _density_kernel(h):  # pragma: no cover - compiled
+    """flightsim.atmosphere.density_scalar_kg_m3 (the same expressions); NaN outside its valid range."""
+    if not (ALTITUDE_MIN_M <= h <= ALTITUDE_MAX_M):
+        return np.nan
+    if h <= TROPOPAUSE_M:
+        t = T0_K - LAPSE_K_M * h
+        return P0_PA * (t / T0_K) ** _EXPONENT / (R_AIR_J_KG_K * t)
+    return P11_PA * math.exp(-G0_MPS2 * (h - TROPOPAUSE_M) / (R_AIR_J_KG_K * T11_K)) / (R_AIR_J_KG_K * T11_K)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _deriv_kernel(x, y, z, psi, energy, phi_s, v_s, bank, gamma, airspeed, wx, wy, wz, p):  # pragma: no cover
+    """PointMassModel.derivatives_scalar: ``(ok, dx, dy, dz, dpsi, denergy, dphi, dv)``; ok False where
+    that method raises (then the derivatives are meaningless)."""
+    m, site, tau_phi, tau_v = p[0], p[1], p[2], p[3]
+    if tau_phi == 0.0:
+        phi = bank
+        dphi = 0.0
+    else:
+        phi = phi_s
+        dphi = (bank - phi_s) / tau_phi
+    if tau_v == 0.0:
+        v = airspeed
+        dv = 0.0
+    else:
+        v = v_s
+        dv = (airspeed - v_s) / tau_v
+    ok = v > 0.0 and -_HALF_PI < phi < _HALF_PI
+    rho = _density_kernel(site + z)
+    ok = ok and rho == rho
+    if not ok:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    v_horizontal = v * math.cos(gamma)
+    total_w = power_scalar_kernel(m, rho, v, phi, gamma, p[4], p[5], p[6], p[7], p[8])[0]
+    return (
+        True,
+        v_horizontal * math.cos(psi) + wx,
+        v_horizontal * math.sin(psi) + wy,
+        v * math.sin(gamma) + wz,
+        G0_MPS2 * math.tan(phi) / v,
+        -total_w,
+        dphi,
+        dv,
+    )
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _step_kernel(x, y, z, psi, energy, phi, v, bank, gamma, airspeed, wx, wy, wz, dt, code,
+                 p):  # pragma: no cover - compiled
+    """One integrator step (code 0: flightsim.integrators.rk4_scalar, 1: euler_scalar) of
+    _deriv_kernel: the 7 new state values and ok (False where the Python step would raise)."""
+    k1 = _deriv_kernel(x, y, z, psi, energy, phi, v, bank, gamma, airspeed, wx, wy, wz, p)
+    if not k1[0]:
+        return x, y, z, psi, energy, phi, v, False
+    if code == 1:
+        return (x + dt * k1[1], y + dt * k1[2], z + dt * k1[3], psi + dt * k1[4], energy + dt * k1[5],
+                phi + dt * k1[6], v + dt * k1[7], True)
+    h = 0.5 * dt
+    k2 = _deriv_kernel(x + h * k1[1], y + h * k1[2], z + h * k1[3], psi + h * k1[4], energy + h * k1[5],
+                       phi + h * k1[6], v + h * k1[7], bank, gamma, airspeed, wx, wy, wz, p)
+    k3 = _deriv_kernel(x + h * k2[1], y + h * k2[2], z + h * k2[3], psi + h * k2[4], energy + h * k2[5],
+                       phi + h * k2[6], v + h * k2[7], bank, gamma, airspeed, wx, wy, wz, p)
+    k4 = _deriv_kernel(x + dt * k3[1], y + dt * k3[2], z + dt * k3[3], psi + dt * k3[4], energy + dt * k3[5],
+                       phi + dt * k3[6], v + dt * k3[7], bank, gamma, airspeed, wx, wy, wz, p)
+    if not (k2[0] and k3[0] and k4[0]):
+        return x, y, z, psi, energy, phi, v, False
+    c = dt / 6.0
+    # (k1 + k4 + 2 (k2 + k3)) left to right, as rk4_scalar.
+    return (
+        x + c * (k1[1] + k4[1] + 2.0 * (k2[1] + k3[1])),
+        y + c * (k1[2] + k4[2] + 2.0 * (k2[2] + k3[2])),
+        z + c * (k1[3] + k4[3] + 2.0 * (k2[3] + k3[3])),
+        psi + c * (k1[4] + k4[4] + 2.0 * (k2[4] + k3[4])),
+        energy + c * (k1[5] + k4[5] + 2.0 * (k2[5] + k3[5])),
+        phi + c * (k1[6] + k4[6] + 2.0 * (k2[6] + k3[6])),
+        v + c * (k1[7] + k4[7] + 2.0 * (k2[7] + k3[7])),
+        True,
+    )

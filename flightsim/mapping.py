@@ -13,6 +13,11 @@ inside that band, so the ground seen by a banked 2-D LIDAR or the lower rings of
 fill the map with phantom obstacles. Scans of more than 1024 beams (3-D LIDARs) clear free space
 once per azimuth (to 0.05 deg), along the longest in-band beam: in plan view the other rings clear
 nested parts of the same ray. World frame ENU, metres; the grid array is indexed [iy, ix].
+
+Speed: :meth:`OccupancyGrid.update` and :meth:`OccupancyGrid.occupied_centers_near` run as compiled
+kernels (numba, cached on disk) that give the same float32 map and the same cells, bit for bit, as the
+vectorised numpy references kept beside them (``_update_reference``, ``_occupied_centers_near_reference``);
+the tests compare the two.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from flightsim.protocols import RangeScan
+from uasim._numba import numba
 from uasim.config import check_finite, check_positive
 from uasim.errors import InputError
 
@@ -44,6 +50,7 @@ _L_OCC = math.log(0.7 / 0.3)
 _L_FREE = math.log(0.4 / 0.6)
 _L_MIN = math.log(0.12 / 0.88)
 _L_MAX = math.log(0.97 / 0.03)
+_EMPTY = np.zeros(0)
 
 
 class OccupancyGrid:
@@ -114,6 +121,14 @@ class OccupancyGrid:
         self._blocks: np.ndarray | None = None  # (rows / _BLOCK, stride / _BLOCK) bool
         oy, ox = np.mgrid[0:_BLOCK, 0:_BLOCK]
         self._block_offsets = (oy * self._stride + ox).reshape(-1)
+        # Per cell, the mark of the last scan that cleared it (see _next_stamp); allocated with the grid.
+        self._stamps: np.ndarray | None = None
+        self._stamp = 0
+        # The kernel's settings, in the order _update_kernel reads them.
+        self._params = np.array([
+            self.xmin_m, self.ymin_m, self.resolution_m, self.nx, self.ny, self._stride, self.obstacle_band_m,
+            *self.bounds_m, self.free_step_fraction, self.l_occ, self.l_free, self.l_min, self.l_max,
+        ], dtype=float)
 
     # -- state ----------------------------------------------------------------------------------------
     @property
@@ -132,6 +147,7 @@ class OccupancyGrid:
         if self._log is None:
             self._log = np.zeros(self._rows * self._stride, dtype=np.float32)
             self._blocks = np.zeros((self._rows // _BLOCK, self._stride // _BLOCK), dtype=bool)
+            self._stamps = np.zeros(self._rows * self._stride, dtype=np.uint8)
         return self._log
 
     def probability(self) -> np.ndarray:
@@ -162,7 +178,18 @@ class OccupancyGrid:
         return out
 
     def occupied_centers_near(self, x_m: float, y_m: float, radius_m: float) -> np.ndarray:
-        """(K, 2) centres (m) of the occupied cells in the square of half side ``radius_m`` around (x, y)."""
+        """(K, 2) centres (m) of the occupied cells in the square of half side ``radius_m`` around (x, y).
+
+        Only the blocks holding hits are read (a compiled pass, :func:`_occupied_near_kernel`); rows in
+        the order of :meth:`_occupied_centers_near_reference`, the same numbers bit for bit.
+        """
+        if self._log is None:
+            return np.zeros((0, 2))
+        return _occupied_near_kernel(self._log, self._blocks, self._params, float(x_m), float(y_m), float(radius_m),
+                                     np.float32(self.l_occupied))
+
+    def _occupied_centers_near_reference(self, x_m: float, y_m: float, radius_m: float) -> np.ndarray:
+        """:meth:`occupied_centers_near` in numpy over the flagged blocks: the kernel's reference."""
         if self._log is None:
             return np.zeros((0, 2))
         res = self.resolution_m
@@ -202,8 +229,52 @@ class OccupancyGrid:
     def update(self, scan: RangeScan) -> None:
         """Fold one scan into the map: hits near the flight level occupied, the cells before them free.
 
-        Vectorised over beams: each beam's free stretch is sampled in one (steps, beams) array (see
-        ``free_step_fraction``); a cell crossed by several samples or beams of one scan is updated once.
+        One compiled pass (:func:`_update_kernel`) over the beams: hit cells read, each beam's free
+        stretch sampled (see ``free_step_fraction``), each cell crossed by several samples or beams of
+        the scan updated once, clamped, hits written. It gives the same float32 map, bit for bit, as the
+        vectorised numpy reference :meth:`_update_reference` (the tests compare the two).
+        """
+        o = np.ascontiguousarray(scan.origin_w, dtype=float).reshape(3)
+        ends = np.ascontiguousarray(scan.endpoints_w, dtype=float).reshape(-1, 3)
+        n_beams = ends.shape[0]
+        self.scans += 1
+        self.beams += n_beams
+        if n_beams == 0:
+            return
+        grid = self._grid()
+        hit = np.ascontiguousarray(scan.hit, dtype=np.bool_).reshape(-1)
+        if n_beams > _MERGE_BEAMS_ABOVE:
+            d = ends - o
+            horiz = np.hypot(d[:, 0], d[:, 1])
+            adz = np.abs(d[:, 2])
+            band = self.obstacle_band_m
+            free_len = np.where(adz <= band, horiz, horiz * (band / np.maximum(adz, 1e-12)))
+            d_bins, length = _merge_azimuths(d, free_len)
+            free_dx, free_dy = np.ascontiguousarray(d_bins[:, 0]), np.ascontiguousarray(d_bins[:, 1])
+            free_h = free_l = length
+            own = False
+        else:
+            free_dx = free_dy = free_h = free_l = _EMPTY
+            own = True
+        stamp = self._next_stamp()
+        self.obstacle_hits += int(_update_kernel(
+            grid, self._blocks, self._stamps, stamp, o, ends, hit, own, free_dx, free_dy, free_h, free_l,
+            self._params,
+        ))
+
+    def _next_stamp(self) -> np.uint8:
+        """The mark (1..255) of this scan's free cells in ``_stamps``; the marks restart at 1 (and the
+        array is cleared) every 255 scans."""
+        self._stamp = self._stamp % 255 + 1
+        if self._stamp == 1:
+            self._stamps.fill(0)
+        return np.uint8(self._stamp)
+
+    def _update_reference(self, scan: RangeScan) -> None:
+        """:meth:`update` in vectorised numpy, kept as the reference the compiled kernel is checked against.
+
+        Each beam's free stretch is sampled in one (steps, beams) array (see ``free_step_fraction``); a
+        cell crossed by several samples or beams of one scan is updated once (fancy-index assignment).
         """
         o = scan.origin_w
         ends = scan.endpoints_w
@@ -240,14 +311,7 @@ class OccupancyGrid:
             # Beams sharing an azimuth (the rings of a 3-D LIDAR) clear nested stretches of one ray in
             # plan view: the longest one alone clears the same cells. Azimuths are binned to
             # _MERGE_AZIMUTH_RAD and each bin clears along its centre direction.
-            n_bins = int(round(2.0 * math.pi / _MERGE_AZIMUTH_RAD))
-            key = np.round(np.arctan2(d[:, 1], d[:, 0]) / _MERGE_AZIMUTH_RAD).astype(np.int64) % n_bins
-            longest = np.full(n_bins, -1.0)
-            np.maximum.at(longest, key, free_len)
-            bins = np.nonzero(longest >= 0.0)[0]
-            az = bins * _MERGE_AZIMUTH_RAD
-            length = longest[bins]
-            d_bins = np.column_stack([np.cos(az) * length, np.sin(az) * length, np.zeros(bins.size)])
+            d_bins, length = _merge_azimuths(d, free_len)
             free_lin = self._free_cells(o, d_bins, length, length)
         else:
             free_lin = self._free_cells(o, d, horiz, free_len)
@@ -379,6 +443,237 @@ class OccupancyGrid:
             "beams": int(self.beams),
             "obstacle_hits": int(self.obstacle_hits),
         }
+
+
+def _merge_azimuths(d: np.ndarray, free_len: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Beams (N, 3) binned by azimuth to _MERGE_AZIMUTH_RAD: ``(d_bins (B, 3), length (B,))``, the
+    centre direction of each occupied bin scaled to (and the value of) its longest ``free_len`` (m)."""
+    n_bins = int(round(2.0 * math.pi / _MERGE_AZIMUTH_RAD))
+    key = np.round(np.arctan2(d[:, 1], d[:, 0]) / _MERGE_AZIMUTH_RAD).astype(np.int64) % n_bins
+    longest = np.full(n_bins, -1.0)
+    np.maximum.at(longest, key, free_len)
+    bins = np.nonzero(longest >= 0.0)[0]
+    az = bins * _MERGE_AZIMUTH_RAD
+    length = longest[bins]
+    return np.column_stack([np.cos(az) * length, np.sin(az) * length, np.zeros(bins.size)]), length
+
+
+# ---- the compiled update (numba) ------------------------------------------------------------------
+# The kernels repeat the reference's arithmetic operation for operation, in the same precision (float64
+# geometry, float32 cell coordinates and log odds, int32 cell indices), without fastmath, so no
+# operation is reordered or fused and the map comes out bit for bit the same.
+
+
+@numba.njit(cache=True, nogil=True)
+def _free_pass(grid, stamps, stamp, o, dx, dy, horiz, free_len, p):  # pragma: no cover - compiled
+    """:meth:`OccupancyGrid._free_cells` and the free update of the reference: every cell sampled along
+    each beam (direction dx, dy m; horizontal length ``horiz`` m; free stretch ``free_len`` m) gets
+    ``max(l + l_free, l_min)`` once per scan (cells already marked ``stamp`` are skipped)."""
+    n = dx.shape[0]
+    if n == 0:
+        return
+    xmin, ymin, res = p[0], p[1], p[2]
+    stride = np.int64(p[5])
+    bx0, by0, bx1, by1 = p[7], p[8], p[9], p[10]
+    frac = p[11]
+    l_free = np.float32(p[13])
+    l_min = np.float32(p[14])
+    eps = 1e-3 * res
+    reach = free_len[0]
+    for i in range(1, n):
+        if free_len[i] > reach:
+            reach = free_len[i]
+    reach = reach + res
+    o0, o1 = o[0], o[1]
+    clipped = not (o0 - reach >= bx0 and o1 - reach >= by0 and o0 + reach < bx1 and o1 + reach < by1)
+    du = np.empty(n)
+    dv = np.empty(n)
+    s_lo = np.zeros(n)
+    s_hi = np.empty(n)
+    keep = np.ones(n, dtype=np.bool_)
+    inside_x = bx0 + eps <= o0 <= bx1 - eps
+    inside_y = by0 + eps <= o1 <= by1 - eps
+    hi_max = -np.inf
+    major_hi_max = -np.inf
+    any_kept = False
+    for i in range(n):
+        safe = horiz[i] if horiz[i] > 1e-12 else 1e-12
+        u = dx[i] / safe
+        v = dy[i] / safe
+        du[i] = u
+        dv[i] = v
+        hi = free_len[i] - eps
+        lo = 0.0
+        if clipped:
+            ok = True
+            for axis in range(2):
+                if axis == 0:
+                    p0, dirn, b_lo, b_hi, inside = o0, u, bx0, bx1, inside_x
+                else:
+                    p0, dirn, b_lo, b_hi, inside = o1, v, by0, by1, inside_y
+                moving = abs(dirn) > 1e-12
+                inv = 1.0 / (dirn if moving else 1.0)
+                t1 = (b_lo + eps - p0) * inv
+                t2 = (b_hi - eps - p0) * inv
+                if moving:
+                    lo = max(lo, min(t1, t2))
+                    hi = min(hi, max(t1, t2))
+                elif not inside:
+                    ok = False
+            ok = ok and lo <= hi
+            keep[i] = ok
+        s_lo[i] = lo
+        s_hi[i] = hi
+        if keep[i]:
+            any_kept = True
+            hc = max(hi, 0.0) / res
+            major = max(abs(u), abs(v))
+            if hc > hi_max:
+                hi_max = hc
+            if hc * major > major_hi_max:
+                major_hi_max = hc * major
+    if not any_kept:
+        return
+    n_max = np.int64(math.ceil(major_hi_max / frac)) + 1
+    u0 = (o0 - xmin) / res
+    v0 = (o1 - ymin) / res
+    iu0 = math.floor(u0)
+    iv0 = math.floor(v0)
+    bias = np.int64(math.ceil(hi_max)) + 2
+    cu = np.float32(u0 - iu0 + bias)
+    cv = np.float32(v0 - iv0 + bias)
+    c_lin = np.int64(np.int32((iv0 - bias) * stride + (iu0 - bias)))
+    size = grid.shape[0]
+    cells = np.empty(n_max, dtype=np.int64)
+    for i in range(n):
+        if not keep[i]:
+            continue
+        u, v = du[i], dv[i]
+        step = np.float32(frac / max(max(abs(u), abs(v)), 1e-12))
+        hi32 = np.float32(max(s_hi[i], 0.0) / res)
+        # Without clipping the reference takes no maximum with lo; -inf makes the maximum a no-op.
+        lo32 = np.float32(s_lo[i] / res) if clipped else np.float32(-np.inf)
+        du32 = np.float32(u)
+        dv32 = np.float32(v)
+        # Samples s_k = min(k step, hi) rise with k: the first k whose product reaches hi32 gives the end
+        # sample and every later k repeats it. That k lies within two of hi / step (_steps_needed).
+        k_end = max(np.int64(math.floor(np.float64(hi32) / np.float64(step))) - 2, 0)
+        while k_end < n_max and np.float32(k_end) * step < hi32:
+            k_end += 1
+        n_k = min(k_end + 1, n_max)
+        # Cell indices first (a loop without branches), then the updates.
+        for k in range(n_k):
+            cells[k] = _sample_cell(np.float32(k) * step, hi32, lo32, du32, dv32, cu, cv, c_lin, stride, size)
+        for k in range(n_k):
+            # Without a branch (whether a neighbouring beam already cleared the cell is a coin toss
+            # for the branch predictor): a cell already marked in this scan gets its own value back.
+            lin = cells[k]
+            old = grid[lin]
+            g = old + l_free
+            g = g if g > l_min else l_min
+            grid[lin] = g if stamps[lin] != stamp else old
+            stamps[lin] = stamp
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sample_cell(s, hi32, lo32, du32, dv32, cu, cv, c_lin, stride, size):  # pragma: no cover - compiled
+    """:meth:`OccupancyGrid._trace` for one sample at ``s`` = k step (float32 cells): clamped to
+    [lo, hi], offset, truncated, flattened; held on the grid (as ``np.take(mode="clip")``)."""
+    s = min(s, hi32)
+    s = max(s, lo32)
+    lin = np.int64(np.int32(s * dv32 + cv)) * stride + np.int64(np.int32(s * du32 + cu)) + c_lin
+    return min(max(lin, 0), size - 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _update_kernel(grid, blocks, stamps, stamp, o, ends, hit, own, free_dx, free_dy, free_h, free_l,
+                   p):  # pragma: no cover - compiled
+    """One scan into the map (:meth:`OccupancyGrid.update`); returns the number of obstacle hits on the
+    grid. With ``own`` the free stretches are the beams' own; otherwise the given (merged) ones."""
+    n = ends.shape[0]
+    xmin, ymin, res = p[0], p[1], p[2]
+    nx, ny, stride = np.int64(p[3]), np.int64(p[4]), np.int64(p[5])
+    band = p[6]
+    l_occ = np.float32(p[12])
+    l_max = np.float32(p[15])
+    ox, oy, oz = o[0], o[1], o[2]
+    # Hit cells, read before the free update so this scan's own free marks do not erase them.
+    hit_lin = np.empty(n, dtype=np.int64)
+    hit_before = np.empty(n, dtype=np.float32)
+    n_hit = 0
+    if own:
+        free_dx = np.empty(n)
+        free_dy = np.empty(n)
+        free_h = np.empty(n)
+        free_l = np.empty(n)
+    for i in range(n):
+        dx = ends[i, 0] - ox
+        dy = ends[i, 1] - oy
+        adz = abs(ends[i, 2] - oz)
+        in_band = adz <= band
+        if own:
+            horiz = np.hypot(dx, dy)
+            free_dx[i] = dx
+            free_dy[i] = dy
+            free_h[i] = horiz
+            free_l[i] = horiz if in_band else horiz * (band / max(adz, 1e-12))
+        if hit[i] and in_band:
+            ix = np.int64(math.floor((ends[i, 0] - xmin) / res))
+            iy = np.int64(math.floor((ends[i, 1] - ymin) / res))
+            if 0 <= ix < nx and 0 <= iy < ny:
+                lin = iy * stride + ix
+                hit_lin[n_hit] = lin
+                hit_before[n_hit] = grid[lin]
+                n_hit += 1
+    _free_pass(grid, stamps, stamp, o, free_dx, free_dy, free_h, free_l, p)
+    for j in range(n_hit):
+        lin = hit_lin[j]
+        g = hit_before[j] + l_occ
+        grid[lin] = g if g < l_max else l_max
+        blocks[lin // stride // _BLOCK, (lin % stride) // _BLOCK] = True
+    return n_hit
+
+
+@numba.njit(cache=True, nogil=True)
+def _occupied_near_kernel(grid, blocks, p, x_m, y_m, radius_m, l_occupied):  # pragma: no cover - compiled
+    """:meth:`OccupancyGrid._occupied_centers_near_reference` in one pass: (K, 2) centres (m), block by
+    block (row-major), and row-major within a block."""
+    xmin, ymin, res = p[0], p[1], p[2]
+    nx, ny, stride = np.int64(p[3]), np.int64(p[4]), np.int64(p[5])
+    ix0 = max(np.int64(math.floor((x_m - radius_m - xmin) / res)), 0)
+    ix1 = min(np.int64(math.floor((x_m + radius_m - xmin) / res)), nx - 1)
+    iy0 = max(np.int64(math.floor((y_m - radius_m - ymin) / res)), 0)
+    iy1 = min(np.int64(math.floor((y_m + radius_m - ymin) / res)), ny - 1)
+    if ix0 > ix1 or iy0 > iy1:
+        return np.zeros((0, 2))
+    n = 0
+    cap = 64
+    out = np.empty((cap, 2))
+    for by in range(iy0 // _BLOCK, iy1 // _BLOCK + 1):
+        for bx in range(ix0 // _BLOCK, ix1 // _BLOCK + 1):
+            if not blocks[by, bx]:
+                continue
+            jx0, jx1 = max(bx * _BLOCK, ix0), min((bx + 1) * _BLOCK, ix1 + 1)
+            for iy in range(max(by * _BLOCK, iy0), min((by + 1) * _BLOCK, iy1 + 1)):
+                row = iy * stride
+                # Most rows of a block that holds a hit hold no occupied cell: a branch-free count first.
+                count = 0
+                for ix in range(jx0, jx1):
+                    count += grid[row + ix] > l_occupied
+                if count == 0:
+                    continue
+                for ix in range(jx0, jx1):
+                    if grid[row + ix] > l_occupied:
+                        if n == cap:
+                            cap *= 2
+                            grown = np.empty((cap, 2))
+                            grown[:n] = out[:n]
+                            out = grown
+                        # The arithmetic of cell_centers_m: centre = min + (index + 0.5) * resolution.
+                        out[n, 0] = (ix + 0.5) * res + xmin
+                        out[n, 1] = (iy + 0.5) * res + ymin
+                        n += 1
+    return out[:n].copy()
 
 
 def _steps_needed(step_cells: np.ndarray, hi32: np.ndarray, n_max: int) -> np.ndarray:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightsim.atmosphere import G0_MPS2
+from uasim._numba import numba
 from uasim.config import check_finite
 from uasim.errors import InputError
 
@@ -160,3 +161,8 @@ def power_scalar(
         t = 0.0
     p_prop = v_mps * t / propulsive_efficiency
     return p_prop + sensor_power_w, p_prop, t, d, cl
+
+
+# The same function compiled (numba, no fastmath: the same operations in the same order, so the same
+# numbers), for the compiled integrator step of flightsim.dynamics.
+power_scalar_kernel = numba.njit(cache=True, nogil=True, error_model="numpy")(power_scalar)

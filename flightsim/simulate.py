@@ -28,7 +28,6 @@ from flightsim.atmosphere import G0_MPS2, density_scalar_kg_m3
 from flightsim.avoidance import ArcAvoidance, AvoidanceConfig
 from flightsim.dynamics import PointMassModel
 from flightsim.guidance import GuidanceConfig, WaypointGuidance
-from flightsim.integrators import get_scalar_integrator
 from flightsim.mapping import OccupancyGrid
 from flightsim.mission import Mission
 from flightsim.navsensors import Gnss, GnssConfig, Imu, ImuConfig, body_rates_and_specific_force
@@ -259,7 +258,6 @@ def simulate(
         aircraft, total_mass_kg=total_mass, sensor_power_w=sensor_power, site_altitude_m=config.site_altitude_m,
         bank_lag_s=config.bank_lag_s, airspeed_lag_s=config.airspeed_lag_s,
     )
-    integrate = get_scalar_integrator(config.integrator)
     route = mission.route_m()
     max_bank = aircraft.max_bank_rad
     guidance = WaypointGuidance(
@@ -298,8 +296,8 @@ def simulate(
     reserve_j = aircraft.reserve_j
     bank_lag = config.bank_lag_s > 0.0
     air_lag = config.airspeed_lag_s > 0.0
-    # The state is a list of 7 Python floats (order flightsim.dynamics.STATE), stepped by the float
-    # twin of the named integrator: the same arithmetic as on an array, without numpy's per-call cost.
+    # The state is a list of 7 Python floats (order flightsim.dynamics.STATE), stepped by the model's
+    # compiled step (the float twin of the named integrator, bit for bit; no numpy per-call cost).
     state = model.initial_state(x0, y0, z0, mission.start_heading_rad()).tolist()
     if not air_lag:
         state[6] = airspeed
@@ -346,10 +344,8 @@ def simulate(
     best_progress = 0.0
     t = 0.0
 
-    derivatives = model.derivatives_scalar
-
-    def deriv(t_s, y):
-        return derivatives(y, cmd_bank, cmd_gamma, airspeed, wind_w)
+    step_model = model.step_scalar
+    integrator = config.integrator
 
     step = 0
     # The loop checks the true clearance after each step; a start inside an obstacle ends at once.
@@ -412,7 +408,7 @@ def simulate(
         if wind is not None:
             w = wind.sample(t, z)
             wind_w = (float(w[0]), float(w[1]), float(w[2]))
-        state = integrate(deriv, t, state, dt)
+        state = step_model(state, cmd_bank, cmd_gamma, airspeed, wind_w, dt, integrator)
         # The lag-free entries record the commands flown (PointMassModel.write_commands).
         if not bank_lag:
             state[5] = bank

@@ -1,9 +1,11 @@
-"""A pure-numpy analytic world: vertical cylinders (trees) on a flat ground, and a 2-D LIDAR for it.
+"""An analytic world: vertical cylinders (trees) on a flat ground, and a 2-D LIDAR for it.
 
 This makes flightsim usable and testable without Open3D or a USD scene. :class:`CylinderWorld`
 implements :class:`~flightsim.protocols.ClearanceQuery` and :class:`AnalyticLidar2D` implements
 :class:`~flightsim.protocols.RangeSensor`, both exactly (closed-form ray / cylinder intersections and
-point / cylinder distances). World frame: ENU (x east, y north, z up), metres.
+point / cylinder distances). The LIDAR casts in a compiled kernel (numba) that gives the same ranges
+bit for bit as the vectorised numpy reference :meth:`AnalyticLidar2D.cast_reference`. World frame:
+ENU (x east, y north, z up), metres.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from flightsim.protocols import RangeScan
+from uasim._numba import numba
 from uasim.config import check_finite, check_positive, check_range
 from uasim.errors import InputError
 
@@ -21,6 +24,8 @@ __all__ = ["AnalyticLidar2D", "CylinderWorld"]
 
 # Number of nearest cylinder axes examined per query point before the exactness test below.
 _K_NEAREST = 8
+# Side (m) of the square buckets that index the cylinder axes for the compiled LIDAR.
+_BUCKET_M = 16.0
 
 
 class CylinderWorld:
@@ -53,6 +58,28 @@ class CylinderWorld:
         self.top_z_m = self.ground_z_m + self.height_m
         self.radius_max_m = float(radii.max()) if radii.size else 0.0
         self._tree = cKDTree(centers) if centers.shape[0] else None
+        self._buckets: tuple | None = None
+
+    def _bucket_index(self) -> tuple:
+        """The axes binned into squares of _BUCKET_M: ``(params, starts, members, centers)`` where params
+        = (x0, y0, cell, nbx, nby) as floats, cylinders ``members[starts[b]:starts[b + 1]]`` (sorted)
+        lie in bucket b = by * nbx + bx, and ``centers`` is a C-contiguous copy of the axes (N, 2)."""
+        if self._buckets is None:
+            c = np.ascontiguousarray(self.centers_xy_m)
+            if c.shape[0] == 0:
+                params = np.array([0.0, 0.0, _BUCKET_M, 1.0, 1.0])
+                self._buckets = (params, np.zeros(2, dtype=np.int64), np.zeros(0, dtype=np.int64), c)
+                return self._buckets
+            lo = c.min(axis=0)
+            nb = np.floor((c.max(axis=0) - lo) / _BUCKET_M).astype(np.int64) + 1
+            b = np.floor((c - lo) / _BUCKET_M).astype(np.int64)
+            key = b[:, 1] * nb[0] + b[:, 0]
+            members = np.argsort(key, kind="stable").astype(np.int64)
+            starts = np.zeros(int(nb[0] * nb[1]) + 1, dtype=np.int64)
+            np.cumsum(np.bincount(key, minlength=int(nb[0] * nb[1])), out=starts[1:])
+            params = np.array([lo[0], lo[1], _BUCKET_M, float(nb[0]), float(nb[1])])
+            self._buckets = (params, starts, members, c)
+        return self._buckets
 
     def __len__(self) -> int:
         return int(self.centers_xy_m.shape[0])
@@ -152,6 +179,7 @@ class AnalyticLidar2D:
         else:
             n = int(math.floor(fov / res + 1e-9)) + 1
             az_deg = -fov / 2.0 + res * np.arange(n)
+        self._geo: np.ndarray | None = None  # the kernel's (ground z, top z, range, largest radius), m
         self.azimuths_rad = np.deg2rad(az_deg)
         self.directions_b = np.stack(
             [np.cos(self.azimuths_rad), np.sin(self.azimuths_rad), np.zeros(n)], axis=1
@@ -165,7 +193,27 @@ class AnalyticLidar2D:
     def cast(self, origin_w, directions_w) -> np.ndarray:
         """(M,) distance (m) along unit ``directions_w`` (M, 3) from ``origin_w`` (3,) to the first
         surface, ``inf`` where nothing lies within ``range_max_m``. Exact for the cylinders and ground.
+
+        One compiled pass over the beams and the cylinders within reach (:func:`_cast_kernel`); the same
+        float64 operations as :meth:`cast_reference`, so the same distances bit for bit.
         """
+        o = np.ascontiguousarray(origin_w, dtype=float).reshape(3)
+        d = np.ascontiguousarray(directions_w, dtype=float).reshape(-1, 3)
+        t, _ = self._cast(o, d)
+        return t
+
+    def _cast(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(t, endpoints)`` of the kernel for a float64 origin (3,) and directions (M, 3)."""
+        world = self.world
+        params, starts, members, centers = world._bucket_index()
+        geo = self._geo
+        if geo is None:
+            geo = self._geo = np.array([world.ground_z_m, world.top_z_m, self.range_max_m, world.radius_max_m])
+        return _cast_kernel(o, d, centers, world.radii_m, params, starts, members, geo)
+
+    def cast_reference(self, origin_w, directions_w) -> np.ndarray:
+        """:meth:`cast` in vectorised numpy over (beams, nearby cylinders): the reference the compiled
+        kernel is checked against."""
         world = self.world
         o = np.asarray(origin_w, dtype=float).reshape(3)
         d = np.asarray(directions_w, dtype=float).reshape(-1, 3)
@@ -212,12 +260,111 @@ class AnalyticLidar2D:
         pose = np.asarray(world_from_body, dtype=float)
         if pose.shape != (4, 4):
             raise InputError(f"world_from_body must have shape (4, 4), got {pose.shape}")
-        origin = pose[:3, 3]
+        origin = pose[:3, 3].copy()
         dirs = self.directions_b @ pose[:3, :3].T
-        t = self.cast(origin, dirs)
+        t, ends = self._cast(origin, dirs)
         hit = np.isfinite(t)
-        rng_m = np.where(hit, t, self.range_max_m)
         if self.noise_stddev_m > 0.0:
+            rng_m = np.where(hit, t, self.range_max_m)
             noise = rng.normal(0.0, self.noise_stddev_m, size=t.shape[0])
             rng_m = np.where(hit, np.clip(rng_m + noise, 0.0, self.range_max_m), rng_m)
-        return RangeScan(origin_w=origin.copy(), endpoints_w=origin + dirs * rng_m[:, None], hit=hit)
+            ends = origin + dirs * rng_m[:, None]
+        return RangeScan(origin_w=origin, endpoints_w=ends, hit=hit)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cast_kernel(o, d, centers, radii, buckets, starts, members, geo):  # pragma: no cover - compiled
+    """:meth:`AnalyticLidar2D.cast_reference` beam by beam: ``(t (M,), endpoints (M, 3))`` with the
+    endpoint at range t on a hit and at the range limit on a miss.
+
+    ``buckets`` = (x0, y0, cell, nbx, nby) and ``starts`` / ``members`` index the cylinder axes
+    (CylinderWorld._bucket_index); ``geo`` = (ground z, top z, range limit, largest radius), metres.
+    The cylinders examined are those whose axis lies within range + largest radius of the origin (the
+    reference's ball query); any farther one is beyond the range limit, so the answer is the same.
+    """
+    ground, top, range_max, r_max = geo[0], geo[1], geo[2], geo[3]
+    ox, oy, oz = o[0], o[1], o[2]
+    m = d.shape[0]
+    # The cylinders within reach, in index order.
+    reach = range_max + r_max
+    x0, y0, cell = buckets[0], buckets[1], buckets[2]
+    nbx, nby = np.int64(buckets[3]), np.int64(buckets[4])
+    bx0 = max(np.int64(math.floor((ox - reach - x0) / cell)), 0)
+    bx1 = min(np.int64(math.floor((ox + reach - x0) / cell)), nbx - 1)
+    by0 = max(np.int64(math.floor((oy - reach - y0) / cell)), 0)
+    by1 = min(np.int64(math.floor((oy + reach - y0) / cell)), nby - 1)
+    near_n = 0
+    for by in range(by0, by1 + 1):
+        for bx in range(bx0, bx1 + 1):
+            b = by * nbx + bx
+            near_n += starts[b + 1] - starts[b]
+    fx = np.empty(near_n)
+    fy = np.empty(near_n)
+    cc = np.empty(near_n)
+    j = 0
+    reach2 = reach * reach
+    for by in range(by0, by1 + 1):
+        for bx in range(bx0, bx1 + 1):
+            b = by * nbx + bx
+            for q in range(starts[b], starts[b + 1]):
+                c = members[q]
+                f0 = ox - centers[c, 0]
+                f1 = oy - centers[c, 1]
+                if f0 * f0 + f1 * f1 <= reach2 * (1.0 + 1e-9):
+                    r = radii[c]
+                    fx[j] = f0
+                    fy[j] = f1
+                    cc[j] = (f0 * f0 + f1 * f1) - r * r
+                    j += 1
+    near_n = j
+    inside_slab = ground <= oz <= top
+    t_out_all = np.empty(m)
+    ends = np.empty((m, 3))
+    for i in range(m):
+        dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
+        t_best = np.inf
+        if oz >= ground and dz < 0.0:
+            t_best = (ground - oz) / dz
+        if near_n > 0:
+            a = dx * dx + dy * dy
+            flat = abs(dz) < 1e-12
+            if flat:
+                tz_lo = -np.inf if inside_slab else np.inf
+                tz_hi = np.inf if inside_slab else -np.inf
+            else:
+                t1 = (ground - oz) / dz
+                t2 = (top - oz) / dz
+                tz_lo = min(t1, t2)
+                tz_hi = max(t1, t2)
+            a_pos = a > 1e-18
+            a_safe = a if a_pos else 1.0
+            t_min = np.inf
+            for jj in range(near_n):
+                bb = dx * fx[jj] + dy * fy[jj]
+                c = cc[jj]
+                disc = bb * bb - a * c
+                if a_pos and disc >= 0.0:
+                    sq = math.sqrt(disc)
+                    t_in = (-bb - sq) / a_safe
+                    t_out = (-bb + sq) / a_safe
+                elif not a_pos and c <= 0.0:
+                    t_in = -np.inf  # a vertical beam inside the footprint meets the top or bottom cap
+                    t_out = np.inf
+                else:
+                    t_in = np.inf
+                    t_out = -np.inf
+                entry = max(max(t_in, tz_lo), 0.0)
+                exit_ = min(t_out, tz_hi)
+                t_cyl = entry if entry <= exit_ else np.inf
+                if t_cyl < t_min:
+                    t_min = t_cyl
+            if t_min < t_best:
+                t_best = t_min
+        if t_best > range_max:
+            t_best = np.inf
+        t_out_all[i] = t_best
+        rng_m = t_best if t_best < np.inf else range_max
+        ends[i, 0] = ox + dx * rng_m
+        ends[i, 1] = oy + dy * rng_m
+        ends[i, 2] = oz + dz * rng_m
+    return t_out_all, ends

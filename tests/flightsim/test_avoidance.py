@@ -145,3 +145,22 @@ def test_look_ahead_stops_at_the_targets_acceptance_radius():
 def test_bad_avoidance_config(kwargs, match):
     with pytest.raises(InputError, match=match):
         AvoidanceConfig(**kwargs)
+
+
+def test_compiled_path_clearance_matches_the_numpy_path_and_distances():
+    from flightsim.avoidance import _min_distance, _min_distance_kernel
+
+    rng = np.random.default_rng(1)
+    av = make(grid_with_hits([(30.0, 0.0)]))
+    # Few and many obstacle points: the reference switches to a k-d tree above _DENSE_PAIRS pairs.
+    for k in (1, 7, 400, 3000):
+        for _ in range(25):
+            occ = rng.uniform(-80, 80, (k, 2))
+            v = float(rng.uniform(8.0, 25.0))
+            n_use = int(rng.integers(1, av._time_terms(v)[0].shape[0] + 1))
+            x, y, psi = rng.uniform(-20, 20), rng.uniform(-20, 20), rng.uniform(-7, 7)
+            bank = float(rng.choice([0.0, rng.uniform(-MAX_BANK, MAX_BANK)]))
+            px, py = av._path(x, y, psi, v, bank, n_use)
+            reference = _min_distance(px, py, occ)
+            assert av._path_clearance(x, y, psi, v, bank, n_use, occ) == float(reference.min())
+            np.testing.assert_array_equal(_min_distance_kernel(px, py, occ), reference)

@@ -245,3 +245,40 @@ def test_vehicle_modules_import_no_open3d_pxr_or_scenes():
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("lags", [(0.0, 0.0), (0.4, 0.0), (0.0, 0.9), (0.5, 1.2)])
+def test_compiled_step_matches_the_python_integrators_bit_for_bit(aircraft, lags):
+    from flightsim.integrators import get_scalar_integrator
+
+    rng = np.random.default_rng(7)
+    model = model_for(aircraft, site_altitude_m=1500.0, bank_lag_s=lags[0], airspeed_lag_s=lags[1])
+    for name in ("rk4", "euler"):
+        step = get_scalar_integrator(name)
+        for _ in range(300):
+            # Altitudes on both sides of the tropopause (two branches of the ISA density).
+            state = [rng.uniform(-500, 500), rng.uniform(-500, 500), rng.uniform(-1500, 15000), rng.uniform(-7, 7),
+                     rng.uniform(0.0, 5e5), rng.uniform(-1.2, 1.2), rng.uniform(8.0, 30.0)]
+            bank, gamma, v = rng.uniform(-1.2, 1.2), rng.uniform(-0.3, 0.3), rng.uniform(8.0, 30.0)
+            wind = tuple(rng.normal(0.0, 3.0, 3))
+            dt = float(rng.choice([0.01, 0.05, 0.2]))
+            expected = step(lambda t, s: model.derivatives_scalar(s, bank, gamma, v, wind), 0.0, state, dt)
+            assert model.step_scalar(state, bank, gamma, v, wind, dt, name) == expected
+
+
+def test_compiled_step_raises_what_the_python_step_raises(aircraft):
+    model = model_for(aircraft)
+    state = [0.0, 0.0, 100.0, 0.3, 3e5, 0.0, 15.0]
+    with pytest.raises(InputError, match=r"airspeed_mps must be > 0 and \|bank_rad\| < pi/2, got -1.0 and 0.2"):
+        model.step_scalar(state, 0.2, 0.0, -1.0, (0.0, 0.0, 0.0), 0.05)
+    with pytest.raises(InputError, match=r"got 15.0 and 1.6"):
+        model.step_scalar(state, 1.6, 0.0, 15.0, (0.0, 0.0, 0.0), 0.05)
+    with pytest.raises(InputError, match=r"altitude_m must satisfy -500.0 <= altitude_m <= 20000.0, got 25000.0"):
+        model.step_scalar([0.0, 0.0, 25000.0, 0.0, 1.0, 0.0, 15.0], 0.2, 0.0, 15.0, (0.0, 0.0, 0.0), 0.05)
+    # Leaving the valid range inside a step (a late Runge-Kutta stage) raises too.
+    with pytest.raises(InputError, match=r"altitude_m must satisfy"):
+        model.step_scalar([0.0, 0.0, 19999.9, 0.0, 1.0, 0.0, 15.0], 0.2, 0.5, 15.0, (0.0, 0.0, 0.0), 0.05)
+    with pytest.raises(InputError, match=r"dt must be > 0, got -1.0"):
+        model.step_scalar(state, 0.2, 0.0, 15.0, (0.0, 0.0, 0.0), -1.0)
+    with pytest.raises(InputError, match=r"unknown integrator 'rk5'; choose one of: rk4, euler"):
+        model.step_scalar(state, 0.2, 0.0, 15.0, (0.0, 0.0, 0.0), 0.05, "rk5")

@@ -219,3 +219,74 @@ def test_many_beam_scans_merge_rings_sharing_an_azimuth(monkeypatch):
     differ = np.count_nonzero(merged.log_odds != per_beam.log_odds)
     assert differ <= 0.01 * np.count_nonzero(per_beam.log_odds)
     assert np.count_nonzero(per_beam.log_odds < 0) > 500
+
+
+def random_scans(rng, n_scans, half_m=45.0, max_beams=300, tilt=True):
+    """Scans from random poses in and around a grid of half side ~40 m: level and tilted beams, hits and
+    misses, some beams leaving the grid, some origins outside it."""
+    out = []
+    for _ in range(n_scans):
+        o = np.array([rng.uniform(-half_m, half_m), rng.uniform(-half_m, half_m), rng.uniform(0.0, 12.0)])
+        n = int(rng.integers(1, max_beams))
+        az = rng.uniform(-np.pi, np.pi, n)
+        el = rng.normal(0.0, 0.3, n) if tilt and rng.random() < 0.5 else np.zeros(n)
+        d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
+        r = rng.uniform(0.1, 30.0, n)
+        out.append(scan(o, o + d * r[:, None], rng.random(n) < 0.6))
+    return out
+
+
+def assert_same_maps(a, b):
+    assert np.array_equal(a._log, b._log)  # float32 log odds, bit for bit
+    assert np.array_equal(a._blocks, b._blocks)
+    assert a.statistics() == b.statistics()
+
+
+@pytest.mark.parametrize("fraction", [1.0, 0.5, 0.37])
+def test_compiled_update_matches_the_numpy_reference_bit_for_bit(fraction):
+    rng = np.random.default_rng(11)
+    kernel = OccupancyGrid((-40, -40, 40, 40), 0.5, free_step_fraction=fraction)
+    reference = OccupancyGrid((-40, -40, 40, 40), 0.5, free_step_fraction=fraction)
+    # 300 scans: more than the 255 marks of the per-scan stamps, so their reset is exercised too.
+    for s in random_scans(rng, 300):
+        kernel.update(s)
+        reference._update_reference(s)
+    assert_same_maps(kernel, reference)
+    stats = kernel.statistics()  # not a trivial map: hits landed, most of the grid was cleared
+    assert stats["obstacle_hits"] > 10_000 and stats["cells_occupied"] > 5 and stats["cells_free"] > 10_000
+
+
+def test_compiled_update_matches_the_reference_for_edge_beams_and_merged_3d_scans():
+    # Axis-aligned beams from outside the grid, a zero-length beam and one that never meets the grid.
+    o = np.array([-50.0, 3.3, 5.0])
+    ends = [(10.0, 3.3, 5.0), (-50.0, 40.0, 5.0), (-50.0, 3.3, 5.0), (30.0, -60.0, 5.0)]
+    edge = scan(o, ends, [True, False, True, False])
+    # VLP-16-like scans (over 1024 beams: the merged-azimuth path), some reaching past the grid.
+    rng = np.random.default_rng(2)
+    az, el = np.meshgrid(np.radians(np.arange(0.0, 360.0, 0.4)), np.radians(np.linspace(-15, 15, 16)))
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).reshape(-1, 3)
+    many = []
+    for _ in range(4):
+        r = rng.uniform(3.0, 60.0, d.shape[0])
+        origin = np.array([rng.uniform(-30, 30), rng.uniform(-30, 30), 10.0])
+        many.append(scan(origin, origin + d * r[:, None], r < 50.0))
+    for bounds in ((-40, -40, 40, 40), (-100, -100, 100, 100)):
+        kernel, reference = OccupancyGrid(bounds, 0.5), OccupancyGrid(bounds, 0.5)
+        for s in [edge, *many]:
+            kernel.update(s)
+            reference._update_reference(s)
+        assert_same_maps(kernel, reference)
+
+
+@pytest.mark.parametrize("l_occupied", [0.0, 0.1, -1.0])
+def test_compiled_occupied_centers_near_matches_the_reference(l_occupied):
+    rng = np.random.default_rng(4)
+    grid = OccupancyGrid((-40, -40, 40, 40), 0.5, l_occupied=l_occupied)
+    for s in random_scans(rng, 40):
+        grid.update(s)
+        for _ in range(3):
+            x, y, r = rng.uniform(-60, 60), rng.uniform(-60, 60), rng.uniform(0.0, 50.0)
+            a = grid.occupied_centers_near(x, y, r)
+            b = grid._occupied_centers_near_reference(x, y, r)
+            assert a.shape == b.shape and np.array_equal(a, b)  # same rows, same order
+    assert grid.occupied_centers_near(0.0, 0.0, 60.0).shape[0] > 50

@@ -159,3 +159,33 @@ def test_lidar_pitched_down_hits_a_cylinder_top_and_side():
     # Nose down 60 deg: it passes the top at x = 5.8 (short of the cap) and meets the wall x = 7.
     side = lidar.sense(world_from_body(0.0, 0.0, 40.0, 0.0, math.radians(-60.0)), 0.0, np.random.default_rng(0))
     np.testing.assert_allclose(side.endpoints_w[fwd], [7.0, 0.0, 40.0 - 14.0 * math.sin(math.radians(60.0))], atol=1e-9)
+
+
+def test_compiled_lidar_cast_matches_the_numpy_reference_bit_for_bit():
+    rng = np.random.default_rng(3)
+    compared = hits = 0
+    for _ in range(12):
+        n = int(rng.integers(0, 300))  # an empty world too
+        world = CylinderWorld(rng.uniform(-100, 100, (n, 2)), rng.uniform(0.3, 3.0, n), height_m=rng.uniform(5, 30))
+        lidar = AnalyticLidar2D(world, horizontal_resolution_deg=float(rng.choice([0.5, 1.0, 7.0])),
+                                range_max_m=float(rng.uniform(5.0, 60.0)))
+        for _ in range(8):
+            # Origins above the tops, inside the slab and below the ground; level, vertical and random beams.
+            o = np.array([rng.uniform(-90, 90), rng.uniform(-90, 90), rng.uniform(-2.0, 35.0)])
+            d = rng.normal(size=(120, 3))
+            d[:40, 2] = 0.0
+            d[40:50, :2] = 0.0
+            d /= np.linalg.norm(d, axis=1)[:, None]
+            t = lidar.cast(o, d)
+            np.testing.assert_array_equal(t, lidar.cast_reference(o, d))
+            # sense(): the reference's ranges, hits and end points (range limit on a miss).
+            pose = world_from_body(*o, rng.uniform(-3, 3), rng.uniform(-0.3, 0.3), rng.uniform(-0.5, 0.5))
+            s = lidar.sense(pose, 0.0, rng)
+            dirs = lidar.directions_b @ pose[:3, :3].T
+            t_ref = lidar.cast_reference(pose[:3, 3], dirs)
+            hit = np.isfinite(t_ref)
+            np.testing.assert_array_equal(s.hit, hit)
+            np.testing.assert_array_equal(s.endpoints_w, pose[:3, 3] + dirs * np.where(hit, t_ref, lidar.range_max_m)[:, None])
+            compared += 1
+            hits += int(np.isfinite(t).sum())
+    assert compared == 96 and hits > 500

@@ -262,3 +262,43 @@ def test_start_inside_an_obstacle_is_a_collision_at_once():
     r = simulate(AIRCRAFT, LINE, clearance=world, rng=np.random.default_rng(0))
     assert r.outcome == "collision" and r.duration_s == 0.0 and r.min_clearance_m == 0.0
     assert r.trajectory["t_s"].tolist() == [0.0]
+
+
+def test_compiled_kernels_fly_the_same_flight_as_the_numpy_references(tmp_path, monkeypatch):
+    """End to end: the flight with every compiled kernel and with every numpy / Python reference path in
+    its place gives the same trajectory.csv bytes, map and hits."""
+    from flightsim.avoidance import ArcAvoidance, _min_distance
+    from flightsim.dynamics import PointMassModel
+    from flightsim.integrators import get_scalar_integrator
+    from flightsim.mapping import OccupancyGrid
+
+    world = CylinderWorld([(120.0, y) for y in np.arange(-60.0, 60.1, 10.0)] + [(60.0, 25.0), (180.0, -8.0)],
+                          [0.3] * 13 + [2.0, 1.5])
+
+    def fly(name):
+        r = simulate(AIRCRAFT, LINE, range_sensors=[AnalyticLidar2D(world, noise_stddev_m=0.02)],
+                     nav_sensors=[load_nav_sensor("mems-imu")], clearance=world,
+                     config=SimConfig(bank_lag_s=0.2), rng=np.random.default_rng(5))
+        return r, write_trajectory_csv(tmp_path / name, r.trajectory).read_bytes()
+
+    compiled, a = fly("compiled.csv")
+
+    def python_step(self, state, bank, gamma, airspeed, wind, dt, integrator="rk4"):
+        f = lambda t, s: self.derivatives_scalar(s, bank, gamma, airspeed, wind)  # noqa: E731
+        return get_scalar_integrator(integrator)(f, 0.0, list(state), dt)
+
+    def numpy_clearance(self, x, y, psi, v, bank, n_use, occ):
+        return float(_min_distance(*self._path(x, y, psi, v, bank, n_use), occ).min())
+
+    monkeypatch.setattr(OccupancyGrid, "update", OccupancyGrid._update_reference)
+    monkeypatch.setattr(OccupancyGrid, "occupied_centers_near", OccupancyGrid._occupied_centers_near_reference)
+    monkeypatch.setattr(AnalyticLidar2D, "_cast", lambda self, o, d: (
+        t := self.cast_reference(o, d), o + d * np.where(np.isfinite(t), t, self.range_max_m)[:, None]))
+    monkeypatch.setattr(ArcAvoidance, "_path_clearance", numpy_clearance)
+    monkeypatch.setattr(PointMassModel, "step_scalar", python_step)
+    reference, b = fly("reference.csv")
+    assert compiled.avoidance_maneuvers >= 1 and compiled.lidar_hits_w.shape[0] > 100
+    assert a == b
+    assert compiled.summary() == reference.summary()
+    np.testing.assert_array_equal(compiled.lidar_hits_w, reference.lidar_hits_w)
+    np.testing.assert_array_equal(compiled.grid.log_odds, reference.grid.log_odds)
