@@ -2,15 +2,18 @@
 
 The default ``uasim fly`` mission (1 km forest at 0.001 trees/m^2, 200 m loop) is flown with the 1-degree
 2-D LIDAR and with a VLP-16. Wall time counts the flight only (``FlightRun.timings_s["flight"]``; forest
-generation and scene loading are reported separately as ``mission_setup_s``). Within it:
+generation and scene loading are reported separately as ``mission_setup_s``; the one-off build of
+the ray-casting geometry along the route, ``Scene.prepare``, is part of the flight and also reported
+alone as ``mission_prepare_s``). Within it:
 
 - ``mission_raycast_share``: time inside the scene's ray-casting and clearance queries
   (``Scene.cast``, ``cast_unit_rays``, ``cast_any``, ``cast_any_segments``, ``clearance_m``), counted at
   the outermost of those calls only, so a query that calls another is not counted twice;
 - ``mission_sensing_share``: time inside the range sensors' ``sense`` (the LIDAR model: pattern, ray
   casting, echoes) plus the clearance queries made outside it;
-- ``flight_loop_realtime_factor``: simulated seconds per wall second spent outside that sensing, i.e.
-  what the flight model (dynamics, guidance, mapping, avoidance, navigation-sensor logs) allows alone.
+- ``flight_loop_realtime_factor``: simulated seconds per wall second spent outside that sensing and the
+  prepare step, i.e. what the flight model (dynamics, guidance, mapping, avoidance, navigation-sensor
+  logs) allows alone.
 
 ``flightsim_realtime_factor`` flies the same route through an analytic forest (``flightsim.worlds``:
 vertical cylinders at the same density, the exact ray-circle 2-D LIDAR, no Open3D), which times the flight
@@ -23,6 +26,7 @@ import statistics
 import time
 
 REPEATS = 3
+REPEATS_2D = 9  # the 2-D flights take well under a second: more repeats, a steadier median
 _SCENE_QUERIES = ("cast", "cast_unit_rays", "cast_any", "cast_any_segments", "clearance_m")
 
 
@@ -71,7 +75,7 @@ def _unpatch(cls, saved) -> None:
 
 def _fly_pipeline(sensors):
     """One default mission through the real pipeline: (duration s, flight wall s, ray-casting s, sensing s,
-    setup s, outcome)."""
+    setup s, outcome, prepare s)."""
     from scenes.lidar import LidarRangeSensor
     from scenes.raycast import Scene
     from uasim.pipeline import FlyConfig, run_flight
@@ -88,7 +92,7 @@ def _fly_pipeline(sensors):
         _unpatch(Scene, saved_clear)
         _unpatch(Scene, saved_scene)
     return (flight.summary["duration_s"], flight.timings_s["flight"], raycast.seconds, sensing.seconds,
-            flight.timings_s["setup"], flight.summary["outcome"])
+            flight.timings_s["setup"], flight.summary["outcome"], flight.timings_s["prepare"])
 
 
 def _fly_analytic() -> tuple[float, float, str]:
@@ -122,19 +126,19 @@ def run() -> list[dict]:
     from uasim.pipeline import DEFAULT_SENSORS
 
     rows = []
-    runs = [_fly_analytic() for _ in range(REPEATS)]
+    runs = [_fly_analytic() for _ in range(REPEATS_2D)]
     rows.append({"name": "flightsim_realtime_factor", "lidar": "analytic-2d",
                  "value": round(statistics.median(d / w for d, w, _ in runs), 1), "unit": "sim s / wall s",
                  "outcome": runs[-1][2], "duration_s": runs[-1][0],
                  "note": "flightsim alone: analytic cylinder forest and exact 2-D LIDAR, no Open3D"})
     suites = {"generic-2d": DEFAULT_SENSORS, "velodyne-vlp16": ("mems-imu", "velodyne-vlp16", "mv-global-shutter")}
     for lidar, sensors in suites.items():
-        runs = [_fly_pipeline(sensors) for _ in range(REPEATS)]
-        duration, _, _, _, _, outcome = runs[-1]
+        runs = [_fly_pipeline(sensors) for _ in range(REPEATS_2D if lidar == "generic-2d" else REPEATS)]
+        duration, _, _, _, _, outcome, _ = runs[-1]
         factor = statistics.median(r[0] / r[1] for r in runs)
         raycast = statistics.median(r[2] / r[1] for r in runs)
         sensing = statistics.median(r[3] / r[1] for r in runs)
-        loop = statistics.median(r[0] / max(r[1] - r[3], 1e-9) for r in runs)
+        loop = statistics.median(r[0] / max(r[1] - r[3] - r[6], 1e-9) for r in runs)
         rows.append({"name": "mission_realtime_factor", "lidar": lidar, "value": round(factor, 1),
                      "unit": "sim s / wall s", "target": ">= 200" if lidar == "generic-2d" else None,
                      "outcome": outcome, "duration_s": duration})
@@ -144,7 +148,10 @@ def run() -> list[dict]:
         rows.append({"name": "mission_sensing_share", "lidar": lidar, "value": round(sensing, 3),
                      "unit": "fraction of flight wall time", "note": "inside LidarRangeSensor.sense and clearance_m"})
         rows.append({"name": "flight_loop_realtime_factor", "lidar": lidar, "value": round(loop, 1),
-                     "unit": "sim s / wall s", "note": "flight wall time outside the sensing and clearance queries"})
+                     "unit": "sim s / wall s",
+                     "note": "flight wall time outside the sensing, the clearance queries and Scene.prepare"})
+        rows.append({"name": "mission_prepare_s", "lidar": lidar, "value": round(statistics.median(r[6] for r in runs), 3),
+                     "unit": "s", "note": "Scene.prepare along the route (inside the flight wall time)"})
         setup = statistics.median(r[4] for r in runs)
         rows.append({"name": "mission_setup_s", "lidar": lidar, "value": round(setup, 2), "unit": "s",
                      "note": "forest generation, USD write and scene load"})

@@ -654,16 +654,8 @@ class _Tiling:
         return self.layer.build(self.order[s : s + c], detail)
 
 
-def _instance_bounds(layer: InstancedMeshes, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray, float]:
-    """World AABB (lo, hi) of all instances, and the largest horizontal base-to-geometry distance.
-
-    Each prototype's AABB corners (both details) are transformed per instance, in chunks.
-    """
-    n = len(layer.positions)
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-    reach = 0.0
-    if n == 0:
-        return lo, hi, reach
+def _prototype_corners(layer: InstancedMeshes) -> tuple[np.ndarray, np.ndarray]:
+    """(P, 8, 3) corners of each prototype's AABB (both details) and (P,) whether it has triangles."""
     corners = np.zeros((len(layer.prototypes_full), 8, 3))
     valid = np.zeros(len(layer.prototypes_full), bool)
     signs = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], float)
@@ -674,6 +666,29 @@ def _instance_bounds(layer: InstancedMeshes, chunk: int = 65536) -> tuple[np.nda
             a, b = v.min(axis=0), v.max(axis=0)
             corners[p] = a + signs * (b - a)
             valid[p] = True
+    return corners, valid
+
+
+def _instance_reach(layer: InstancedMeshes, index: np.ndarray) -> np.ndarray:
+    """(n,) the largest horizontal distance (m) from each instance's base to its geometry: the farthest
+    transformed corner of its prototype's AABB (|A p| is convex, so a box's farthest point is a corner)."""
+    corners, _ = _prototype_corners(layer)
+    lin, _ = layer.instance_matrices(index)
+    offsets = np.einsum("nij,nkj->nki", lin[:, :2, :], corners[layer.proto_indices[index]])  # (n, 8, 2)
+    return np.sqrt((offsets**2).sum(-1)).max(axis=1)
+
+
+def _instance_bounds(layer: InstancedMeshes, chunk: int = 65536) -> tuple[np.ndarray, np.ndarray, float]:
+    """World AABB (lo, hi) of all instances, and the largest horizontal base-to-geometry distance.
+
+    Each prototype's AABB corners (both details) are transformed per instance, in chunks.
+    """
+    n = len(layer.positions)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    reach = 0.0
+    if n == 0:
+        return lo, hi, reach
+    corners, valid = _prototype_corners(layer)
     for s in range(0, n, chunk):
         index = np.arange(s, min(n, s + chunk))
         index = index[valid[layer.proto_indices[index]]]
@@ -1069,7 +1084,8 @@ class Scene:
         ``points_w`` (N, 3) metres: where queries will come from (a planned route sampled every few
         metres, say); ``range_m``: how far they reach (a sensor's range plus the distance the vehicle
         may stray from the route). The prepared scene holds the static geometry and, in full detail,
-        every instance that may have geometry within ``range_m`` of a point (in plan view). An unpinned
+        every instance that may have geometry within ``range_m`` of a point (in plan view: its base is
+        within ``range_m`` plus its own horizontal reach). An unpinned
         cast or clearance query of range r whose points all lie within ``range_m - r`` of one prepared
         point is answered from it (by the triangle inequality it holds everything the query can
         reach), in full detail even where the query alone would take the low-detail variant; any
@@ -1097,6 +1113,7 @@ class Scene:
             base_xy = layer.positions @ layer.world_from_instancer[:2, :3].T + layer.world_from_instancer[:2, 3]
             dist, _ = tree.query(base_xy, distance_upper_bound=range_m + tiling.pad_m)
             index = np.flatnonzero(np.isfinite(dist))
+            index = index[dist[index] <= range_m + _instance_reach(layer, index)]  # each instance's own reach
             per_proto = np.array([p.triangle_count for p in layer.prototypes_full], np.int64)
             triangles += int(per_proto[layer.proto_indices[index]].sum()) if len(index) else 0
             chosen.append(index)

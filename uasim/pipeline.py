@@ -219,13 +219,14 @@ def _prepare_scene(scene, mission, aircraft, range_sensors) -> bool:
     """Build the scene's ray-casting geometry once along the mission's planned path (Scene.prepare).
 
     Queries reach as far as the longest sensor range (at least the clearance query's first pass) from
-    the vehicle, and the vehicle strays from the straight legs by about a turn radius at full bank
-    (corner overshoot, avoidance arcs); queries beyond that build their own geometry as without it.
+    the vehicle, and the vehicle strays from the straight legs by up to a turn diameter at full bank
+    (corner overshoot, avoidance arcs and their recovery); queries beyond that build their own
+    geometry as without it. (On the default mission one turn radius left 5 scene builds, two none.)
     """
     from scenes.raycast import CLEARANCE_FIRST_PASS_M
 
     reach_m = max([float(s.range_max_m) for s in range_sensors] + [CLEARANCE_FIRST_PASS_M])
-    stray_m = aircraft.turn_radius_m(mission.airspeed_mps)
+    stray_m = 2.0 * aircraft.turn_radius_m(mission.airspeed_mps)
     return scene.prepare(mission.path_points_m(), reach_m + stray_m)
 
 
