@@ -386,22 +386,13 @@ def primary_rays(scene, config: CameraConfig, world_from_camera: np.ndarray) -> 
     :meth:`Scene.cast_unit_rays` with ``raw_frame=True``. A pose whose rotation is not orthonormal
     goes through :meth:`Scene.raw_rays`, which normalises the directions.
     """
-    from scenes.raycast import is_rotation, rays_from_pose, rotate_rows  # not at import: it loads Open3D
+    from scenes.raycast import is_rotation, rotate_rows, unit_rays  # not at import: it loads Open3D
 
     rot, origin_w = world_from_camera[:3, :3], world_from_camera[:3, 3]
-    if is_rotation(rot):
-        return rays_from_pose(_rays_h(config), rot, origin_w - scene.raw_offset_m)
     rays_c, _, _ = _ray_tables(config)
+    if is_rotation(rot):  # the bytes of scenes.raycast.rays_from_pose, by a numba kernel
+        return unit_rays(rays_c, rot, origin_w - scene.raw_offset_m)
     return scene.raw_rays(origin_w, rotate_rows(rays_c, rot))
-
-
-@functools.lru_cache(maxsize=16)
-def _rays_h(config: CameraConfig) -> np.ndarray:
-    from scenes.raycast import homogeneous
-
-    rays_h = homogeneous(optical_rays(config))
-    rays_h.setflags(write=False)
-    return rays_h
 
 
 def _labels_and_depth(hits, cos_axis: np.ndarray, range_min_m: float):

@@ -45,7 +45,7 @@ The reported point lies on the nominal (central) beam direction at the measured 
 sensor reports it; with divergence off it is the exact hit point.
 
 Speed. A scan at a fixed pose builds its float32 rays and turns Open3D's answer into echoes, labels
-and intensities in two numba kernels (``_rays_kernel``, ``_returns_kernel``, compiled once and
+and intensities in numba kernels (``scenes.raycast.unit_rays``, ``_returns_kernel``, compiled once and
 cached on disk), which reproduce the numpy reference path (``Lidar._returns_numpy``, used where no
 Open3D answer is at hand) bit for bit; sub-rays at equal range keep their sub-ray order (a stable
 sort) in both. :class:`LidarRangeSensor` without realism skips echo processing altogether.
@@ -402,7 +402,7 @@ class Lidar:
 
     def _run(self, scene, world_from_body: PoseLike, *, t0_s: float, rng: np.random.Generator,
              frame: str = "world", want_misses: bool = False) -> _ScanResult:
-        from scenes.raycast import is_rotation, rotate_rows
+        from scenes.raycast import is_rotation, rotate_rows, unit_rays
 
         cfg = self.config
         check_choice("frame", frame, ("world", "sensor"))
@@ -425,7 +425,7 @@ class Lidar:
             rot, org = w_from_s[:3, :3], w_from_s[:3, 3]
             origins_w = org  # one shared origin
             if is_rotation(rot):  # unit directions stay unit: build the float32 rays directly
-                rays = _rays_kernel(pat.rays_s, np.ascontiguousarray(rot), org - scene.raw_offset_m)
+                rays = unit_rays(pat.rays_s, rot, org - scene.raw_offset_m)
                 hits = scene.cast_unit_rays(rays, range_max_m=cfg.range_max_m, origins_w=org, raw_frame=True)
             else:  # a pose that is not a rotation: Scene.cast normalises the directions
                 hits = scene.cast(org, rotate_rows(pat.rays_s, rot), range_max_m=cfg.range_max_m)
@@ -715,7 +715,7 @@ class LidarRangeSensor:
         """``(origin_w, endpoints_w, hit)`` of :meth:`sense` for a LIDAR without realism at a fixed pose:
         cast, then the hit points on each beam and the range_max points of the others. The same
         arrays as the full scan gives; None when the pose is not a rotation (the full scan handles it)."""
-        from scenes.raycast import is_rotation
+        from scenes.raycast import is_rotation, unit_rays
 
         if not isinstance(rng, np.random.Generator):
             raise InputError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
@@ -725,7 +725,7 @@ class LidarRangeSensor:
         rot, org = w_from_s[:3, :3], w_from_s[:3, 3]
         if not is_rotation(rot):
             return None
-        rays = _rays_kernel(pat.rays_s, np.ascontiguousarray(rot), org - scene.raw_offset_m)
+        rays = unit_rays(pat.rays_s, rot, org - scene.raw_offset_m)
         hits = scene.cast_unit_rays(rays, range_max_m=cfg.range_max_m, origins_w=org, raw_frame=True)
         endpoints, hit = _lean_endpoints_kernel(
             hits.t_m, np.float32(cfg.range_min_m), float(cfg.range_max_m), pat.directions_s, np.ascontiguousarray(rot),
@@ -963,23 +963,6 @@ def _returns_kernel(t_m, valid, hit, prim, normals, rays, refl_tab, inst_tab, cl
         cls[j] = cls_tab[tri]
     return (ray, out_beam[:n_out], out_range[:n_out], out_energy[:n_out], out_rank[:n_out], out_count[:n_out],
             inst, cls)
-
-
-@numba.njit(cache=True, nogil=True)
-def _rays_kernel(dirs, rot, origin):  # pragma: no cover - compiled
-    """float32 (N, 6) ``[origin, rot @ d]`` for unit directions ``dirs`` (N, 3) (rays_from_pose)."""
-    n = len(dirs)
-    out = np.empty((n, 6), np.float32)
-    o0, o1, o2 = np.float32(origin[0]), np.float32(origin[1]), np.float32(origin[2])
-    for i in range(n):
-        d0, d1, d2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
-        out[i, 0] = o0
-        out[i, 1] = o1
-        out[i, 2] = o2
-        out[i, 3] = d0 * rot[0, 0] + d1 * rot[0, 1] + d2 * rot[0, 2]
-        out[i, 4] = d0 * rot[1, 0] + d1 * rot[1, 1] + d2 * rot[1, 2]
-        out[i, 5] = d0 * rot[2, 0] + d1 * rot[2, 1] + d2 * rot[2, 2]
-    return out
 
 
 @numba.njit(cache=True, nogil=True)

@@ -891,6 +891,34 @@ def rays_from_pose(directions_h: np.ndarray, rotation: np.ndarray, origin: np.nd
     return out
 
 
+def unit_rays(directions: np.ndarray, rotation: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """:func:`rays_from_pose` for unit (N, 3) float64 ``directions`` and an orthonormal ``rotation``,
+    in one compiled pass: the same bytes, about twice as fast, and no (N, 4) homogeneous copy."""
+    out = np.empty((len(directions), 6), np.float32)
+    _rays_kernel(np.ascontiguousarray(directions, np.float64), np.ascontiguousarray(rotation, np.float64),
+                 np.ascontiguousarray(origin, np.float64), out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _rays_kernel(dirs, rot, origin, out):  # pragma: no cover - compiled
+    """float32 (N, 6) rays ``[origin, rot @ d]`` of unit directions dirs (N, 3) float64, into ``out``.
+
+    The bytes of :func:`rays_from_pose`: the sums in its order, in float64, rounded once (the trailing
+    ``+ 0.0`` is its ``1 * 0`` term, which turns a sum of negative zeros into +0). Serial: a parallel
+    launch on a shared machine can wait a whole scheduler slice for its second thread.
+    """
+    o0, o1, o2 = np.float32(origin[0]), np.float32(origin[1]), np.float32(origin[2])
+    for i in range(len(dirs)):
+        d0, d1, d2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        out[i, 0] = o0
+        out[i, 1] = o1
+        out[i, 2] = o2
+        out[i, 3] = np.float32(d0 * rot[0, 0] + d1 * rot[0, 1] + d2 * rot[0, 2] + 0.0)
+        out[i, 4] = np.float32(d0 * rot[1, 0] + d1 * rot[1, 1] + d2 * rot[1, 2] + 0.0)
+        out[i, 5] = np.float32(d0 * rot[2, 0] + d1 * rot[2, 1] + d2 * rot[2, 2] + 0.0)
+
+
 # ----------------------------------------------------------------------------------------------------
 # The scene
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from scenes.lidar import (
-    Lidar, LidarConfig, LidarRangeSensor, _column_sum_f32, _rays_kernel, _segment_sum_f32, _sum_rows,
+    Lidar, LidarConfig, LidarRangeSensor, _column_sum_f32, _segment_sum_f32, _sum_rows,
 )
 from scenes.materials import Material
-from scenes.raycast import Hits, Scene, SceneMesh, _Active, _RawCast, homogeneous, rays_from_pose
+from scenes.raycast import Hits, Scene, SceneMesh, _Active, _RawCast, homogeneous, rays_from_pose, unit_rays
 from uasim.frames import rotation_from_ypr, world_from_body
 
 
@@ -40,15 +40,17 @@ def test_segment_sums_as_reduceat():
     assert keep.sum() > 300 and got.tobytes() == ref.tobytes()
 
 
-def test_rays_kernel_equals_rays_from_pose():
+def test_unit_rays_equal_rays_from_pose():
     rng = np.random.default_rng(2)
     d = rng.normal(size=(5000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
+    # axis directions and signed zeros: rays_from_pose's trailing 1 * 0 term turns -0 sums into +0
+    d[:5] = [[0.0, 0.0, 1.0], [-0.0, -0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [-1.0, 0.0, -0.0]]
     d.flags.writeable = False  # as the scan pattern holds it: the same compiled signature
-    for _ in range(5):
-        rot = rotation_from_ypr(*rng.uniform(-3, 3, 3))
+    for k in range(6):
+        rot = np.eye(3) if k == 0 else rotation_from_ypr(*rng.uniform(-3, 3, 3))
         origin = rng.uniform(-1e3, 1e3, 3)
-        assert _rays_kernel(d, rot, origin).tobytes() == rays_from_pose(homogeneous(d), rot, origin).tobytes()
+        assert unit_rays(d, rot, origin).tobytes() == rays_from_pose(homogeneous(d), rot, origin).tobytes()
 
 
 def _random_hits(rng, n_beams, n_sub, n_tri=50):
