@@ -145,3 +145,19 @@ def test_fly_bad_input_with_progress_bar_is_still_one_line(run_cli, tmp_path):
     assert r.code == 2
     assert r.err.strip().splitlines() == [f"uasim: error: file '{tmp_path / 'none.toml'}' does not exist"]
     assert not (tmp_path / "out").exists()
+
+
+def test_trees_near_hits_finds_every_pair_in_sparse_and_dense_stands():
+    from scipy.spatial import cKDTree
+
+    from uasim.pipeline import _trees_near_hits
+
+    rng = np.random.default_rng(5)
+    sparse = rng.uniform(-300.0, 300.0, (400, 2))
+    dense = rng.uniform(-10.0, 10.0, (60, 2))  # more than k = 8 trees within reach of most hits here
+    trees = np.vstack([sparse, dense])
+    hits = np.vstack([rng.uniform(-300.0, 300.0, (3000, 2)), rng.uniform(-12.0, 12.0, (300, 2))])
+    index = cKDTree(trees)
+    got = set(zip(*(a.tolist() for a in _trees_near_hits(index, hits, 12.0))))
+    want = {(i, j) for i, near in enumerate(index.query_ball_point(hits, r=12.0)) for j in near}
+    assert got == want and len(want) > 3000
