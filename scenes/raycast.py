@@ -46,6 +46,9 @@ _INVALID_ID = np.uint32(o3d.t.geometry.RaycastingScene.INVALID_ID)
 # First-pass reach of clearance queries (m): collisions are decided within a few metres; points whose
 # nearest surface is farther are answered exactly by a second, wider pass.
 CLEARANCE_FIRST_PASS_M = 16.0
+# Casts of at most this many rays with a finite range first test which rays hit within it (see
+# Scene._cast_within); bigger casts (3-D LIDARs, cameras) mostly hit something and are cast directly.
+SMALL_CAST_RAYS = 4096
 # Extra reach, in tiles, of an unpinned Open3D scene build beyond what the query needs.
 ACTIVATION_MARGIN_TILES = 0.5
 # Float32 has a 24-bit mantissa: at 4096 m its spacing is 0.49 mm. Farther scenes are cast shifted.
@@ -1337,8 +1340,11 @@ class Scene:
         act = self._activate(origins if origins is not None else rays[:, :3], reach, box)
         if n == 0 or act.scene is None:
             return self._misses(n)
-        ans = act.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
-        t = ans["t_hit"].numpy()
+        if n <= SMALL_CAST_RAYS and np.ndim(range_max) == 0 and range_max < 1e38:
+            ans = self._cast_within(act, rays, range_max)
+        else:
+            ans = act.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
+        t = ans["t_hit"].numpy() if not isinstance(ans["t_hit"], np.ndarray) else ans["t_hit"]
         if np.ndim(range_max) == 0 and range_max == np.inf:
             hit = t < np.inf
             t_m = t.copy()  # the caller may change t_m in place; the lazy fields read t
@@ -1350,6 +1356,24 @@ class Scene:
             t_m = np.where(hit, t, np.float32(np.inf))
         raw = _RawCast(origins, rays, self.raw_offset_m, t, hit, ans, act)
         return Hits(t_m, hit, _reflectance_lut=self._reflectance_lut, _albedo_lut=self._albedo_lut, _raw=raw)
+
+    def _cast_within(self, act: _Active, rays: np.ndarray, range_max: float) -> dict:
+        """cast_rays' answer for rays that only count within ``range_max`` metres: an any-hit test
+        bounded by the range (test_occlusions stops at tfar) picks the rays that hit something that
+        close, and only those are cast; the others are answered as misses (t inf, no triangle). On
+        the default flight (360 rays, 30 m, about 15% hit) this is a fifth cheaper than casting all
+        rays to the far end of the scene. The hits within range are the same."""
+        n = len(rays)
+        near = act.scene.test_occlusions(o3d.core.Tensor.from_numpy(rays), tfar=range_max, nthreads=self.nthreads)
+        index = np.flatnonzero(near.numpy())
+        out = {"t_hit": np.full(n, np.inf, np.float32), "primitive_ids": np.full(n, _INVALID_ID, np.uint32),
+               "primitive_normals": np.zeros((n, 3), np.float32), "primitive_uvs": np.zeros((n, 2), np.float32)}
+        if len(index):
+            ans = act.scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays[index])),
+                                      nthreads=self.nthreads)
+            for key, value in out.items():
+                value[index] = ans[key].numpy()
+        return out
 
     def _misses(self, n: int) -> Hits:
         return Hits(

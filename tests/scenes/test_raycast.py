@@ -310,3 +310,37 @@ def test_hits_is_a_frozen_dataclass_with_lazy_fields():
     np.testing.assert_allclose(moved.point_w[0], [0, 0, 0], atol=1e-6)
     with pytest.raises(TypeError, match=r"Hits\(\) missing field\(s\): point_w"):
         Hits(np.zeros(1), np.zeros(1, bool))
+
+
+def test_small_casts_with_a_range_match_the_reference_and_the_direct_cast(monkeypatch):
+    # Small casts with a finite range take the bounded any-hit test first (Scene._cast_within).
+    from scenes import raycast
+
+    rng = np.random.default_rng(9)
+    tm = trimesh.creation.icosphere(subdivisions=2, radius=2.0)
+    box = trimesh.creation.box(extents=[1, 2, 3])
+    box.apply_translation([-6.0, 0, 0])
+    scene = Scene.from_meshes([SceneMesh(tm.vertices, tm.faces, 1, "sphere", default_material("x")),
+                               SceneMesh(box.vertices, box.faces, 2, "box", default_material("building"))])
+    n = 800
+    o = rng.uniform(-9, 9, (n, 3))
+    d = rng.uniform(-4, 4, (n, 3)) - o
+    unit = d / np.linalg.norm(d, axis=1, keepdims=True)
+    v = np.vstack([tm.vertices, box.vertices])
+    f = np.vstack([tm.faces, box.faces + len(tm.vertices)])
+    t_ref, face_ref = reference_cast(v, f, o, unit)
+    range_m = 6.5
+    within = np.isfinite(t_ref) & (t_ref <= range_m)
+    small = scene.cast(o, d, range_max_m=range_m)
+    assert n <= raycast.SMALL_CAST_RAYS
+    assert within.sum() > 80 and (np.isfinite(t_ref) & ~within).sum() > 80  # hits both near and beyond 6.5 m
+    assert (small.hit == within).all()
+    np.testing.assert_allclose(small.t_m[within], t_ref[within], atol=MM)
+    assert (small.instance_id[within] == np.where(face_ref < len(tm.faces), 1, 2)[within]).all()
+    monkeypatch.setattr(raycast, "SMALL_CAST_RAYS", 0)  # the same rays cast directly
+    direct = scene.cast(o, d, range_max_m=range_m)
+    for name in ("t_m", "hit", "instance_id", "class_id", "cos_incidence"):
+        assert getattr(small, name).tobytes() == getattr(direct, name).tobytes(), name
+    # equal values; a miss's 0 may carry the sign of the far triangle's normal in the direct cast
+    np.testing.assert_array_equal(small.normal_w, direct.normal_w)
+    np.testing.assert_array_equal(small.point_w, direct.point_w)
