@@ -318,6 +318,23 @@ class _RawCast:
     bary = property(lambda self: self._field("primitive_uvs"))
 
 
+class _Scattered:
+    """One field of cast_rays' answer for the rows ``index`` of N rays, the others ``fill``; built by
+    :meth:`numpy` when a Hits field first needs it (see Scene._cast_within)."""
+
+    __slots__ = ("n", "index", "answer", "key", "fill", "tail")
+
+    def __init__(self, n, index, answer, key, fill, tail):
+        self.n, self.index, self.answer, self.key, self.fill, self.tail = n, index, answer, key, fill, tail
+
+    def numpy(self) -> np.ndarray:
+        dtype = np.uint32 if self.key == "primitive_ids" else np.float32
+        out = np.full((self.n, *self.tail), self.fill, dtype)
+        if self.answer is not None:
+            out[self.index] = self.answer[self.key].numpy()
+        return out
+
+
 class _RawSubset:
     """The rows ``index`` of a :class:`_RawCast`, each array gathered when first read."""
 
@@ -1366,14 +1383,15 @@ class Scene:
         n = len(rays)
         near = act.scene.test_occlusions(o3d.core.Tensor.from_numpy(rays), tfar=range_max, nthreads=self.nthreads)
         index = np.flatnonzero(near.numpy())
-        out = {"t_hit": np.full(n, np.inf, np.float32), "primitive_ids": np.full(n, _INVALID_ID, np.uint32),
-               "primitive_normals": np.zeros((n, 3), np.float32), "primitive_uvs": np.zeros((n, 2), np.float32)}
+        t = np.full(n, np.inf, np.float32)
+        ans = None
         if len(index):
             ans = act.scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays[index])),
                                       nthreads=self.nthreads)
-            for key, value in out.items():
-                value[index] = ans[key].numpy()
-        return out
+            t[index] = ans["t_hit"].numpy()
+        return {"t_hit": t, "primitive_ids": _Scattered(n, index, ans, "primitive_ids", _INVALID_ID, ()),
+                "primitive_normals": _Scattered(n, index, ans, "primitive_normals", 0.0, (3,)),
+                "primitive_uvs": _Scattered(n, index, ans, "primitive_uvs", 0.0, (2,))}
 
     def _misses(self, n: int) -> Hits:
         return Hits(
