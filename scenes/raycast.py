@@ -1133,11 +1133,11 @@ class Scene:
         metres, say); ``range_m``: how far they reach (a sensor's range plus the distance the vehicle
         may stray from the route). The prepared scene holds the static geometry and, in full detail,
         every instance that may have geometry within ``range_m`` of a point (in plan view: its base is
-        within ``range_m`` plus its own horizontal reach). An unpinned
-        cast or clearance query of range r whose points all lie within ``range_m - r`` of one prepared
-        point is answered from it (by the triangle inequality it holds everything the query can
-        reach), in full detail even where the query alone would take the low-detail variant; any
-        other query builds its own scene as it would without one. So an answer depends on the query
+        within ``range_m`` plus its own horizontal reach). An unpinned cast or clearance query of
+        range r whose points all lie within ``range_m - r`` of one prepared point is answered from it
+        (by the triangle inequality it holds everything the query can reach), in full detail even
+        where the query alone would take the low-detail variant; any other query builds its own
+        scene as it would without one. So an answer depends on the query
         and the prepared points only, never on which queries came before, and a flight along the
         route builds its Open3D geometry once instead of at every tile change.
 
