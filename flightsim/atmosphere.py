@@ -91,6 +91,12 @@ def density_scalar_kg_m3(altitude_m: float) -> float:
     h = altitude_m
     if not (ALTITUDE_MIN_M <= h <= ALTITUDE_MAX_M):
         check_range("altitude_m", h, ALTITUDE_MIN_M, ALTITUDE_MAX_M)
+    return density_formula_kg_m3(h)
+
+
+def density_formula_kg_m3(h: float) -> float:
+    """The ISA density (kg/m^3) at altitude ``h`` (m) in ``math`` only, without the range check: the one
+    formula :func:`density_scalar_kg_m3` and the compiled step of :mod:`flightsim.dynamics` share."""
     if h <= TROPOPAUSE_M:
         t = T0_K - LAPSE_K_M * h
         return P0_PA * (t / T0_K) ** _EXPONENT / (R_AIR_J_KG_K * t)

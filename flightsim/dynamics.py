@@ -45,14 +45,7 @@ from flightsim.atmosphere import (
     ALTITUDE_MAX_M,
     ALTITUDE_MIN_M,
     G0_MPS2,
-    LAPSE_K_M,
-    P0_PA,
-    P11_PA,
-    R_AIR_J_KG_K,
-    T0_K,
-    T11_K,
-    TROPOPAUSE_M,
-    _EXPONENT,
+    density_formula_kg_m3,
     density_scalar_kg_m3,
 )
 from flightsim.integrators import get_scalar_integrator
@@ -272,15 +265,16 @@ class PointMassModel:
 
 
 # ---- the compiled step (numba) --------------------------------------------------------------------
+# The atmosphere's density formula compiled (the same expressions, so the same numbers).
+_density_formula_kernel = numba.njit(cache=True, nogil=True, error_model="numpy")(density_formula_kg_m3)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _density_kernel(h):  # pragma: no cover - compiled
-    """flightsim.atmosphere.density_scalar_kg_m3 (the same expressions); NaN outside its valid range."""
+    """flightsim.atmosphere.density_scalar_kg_m3, NaN outside its valid range (where it raises)."""
     if not (ALTITUDE_MIN_M <= h <= ALTITUDE_MAX_M):
         return np.nan
-    if h <= TROPOPAUSE_M:
-        t = T0_K - LAPSE_K_M * h
-        return P0_PA * (t / T0_K) ** _EXPONENT / (R_AIR_J_KG_K * t)
-    return P11_PA * math.exp(-G0_MPS2 * (h - TROPOPAUSE_M) / (R_AIR_J_KG_K * T11_K)) / (R_AIR_J_KG_K * T11_K)
+    return _density_formula_kernel(h)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
