@@ -209,6 +209,11 @@ class InstancedMeshes:
         object.__setattr__(self, "ids", ids)
         object.__setattr__(self, "world_from_instancer", np.asarray(self.world_from_instancer, np.float64))
 
+    def base_positions_w(self, index=slice(None)) -> np.ndarray:
+        """(n, 3) world positions (m) of the bases of instances ``index`` (all by default)."""
+        w = self.world_from_instancer
+        return self.positions[index] @ w[:3, :3].T + w[:3, 3]
+
     def instance_matrices(self, index: np.ndarray) -> np.ndarray:
         """World-from-prototype linear parts (n, 3, 3) and translations (n, 3) of instances ``index``."""
         q = self.orientations[index]
@@ -223,10 +228,9 @@ class InstancedMeshes:
         rot[:, 2, 0] = 2 * (x * z - y * w)
         rot[:, 2, 1] = 2 * (y * z + x * w)
         rot[:, 2, 2] = 1 - 2 * (x * x + y * y)
-        w3, wt = self.world_from_instancer[:3, :3], self.world_from_instancer[:3, 3]
+        w3 = self.world_from_instancer[:3, :3]
         lin = np.einsum("ij,njk->nik", w3, rot * self.scales[index][:, None, :])
-        trans = self.positions[index] @ w3.T + wt
-        return lin, trans
+        return lin, self.base_positions_w(index)
 
     def build(self, index: np.ndarray, detail: str) -> PackedMeshes:
         """World triangles of instances ``index`` (sorted int array) in ``detail`` ("full" or "low")."""
@@ -595,7 +599,7 @@ class _Tiling:
             self.starts = self.counts = np.zeros(0, np.int64)
             self.order = np.zeros(0, np.int64)
             return
-        base_w = layer.positions @ layer.world_from_instancer[:3, :3].T + layer.world_from_instancer[:3, 3]
+        base_w = layer.base_positions_w()
         self.origin_xy = base_w[:, :2].min(axis=0)
         cell = np.floor((base_w[:, :2] - self.origin_xy) / tile_size_m).astype(np.int64)
         del base_w
@@ -1158,8 +1162,7 @@ class Scene:
         chosen, triangles = [], self._static.triangle_count if self._static is not None else 0
         for tiling in self._layers:
             layer = tiling.layer
-            base_xy = layer.positions @ layer.world_from_instancer[:2, :3].T + layer.world_from_instancer[:2, 3]
-            dist, _ = tree.query(base_xy, distance_upper_bound=range_m + tiling.pad_m)
+            dist, _ = tree.query(layer.base_positions_w()[:, :2], distance_upper_bound=range_m + tiling.pad_m)
             index = np.flatnonzero(np.isfinite(dist))
             index = index[dist[index] <= range_m + _instance_reach(layer, index)]  # each instance's own reach
             per_proto = np.array([p.triangle_count for p in layer.prototypes_full], np.int64)
