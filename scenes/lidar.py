@@ -28,7 +28,9 @@ Realism, each off-able (noise 0, dropout 0, divergence 0, min intensity 0 -> one
   merge into one echo (range = energy-weighted mean, label = the strongest sub-ray), as in
   full-waveform simulators such as HELIOS++ (Winiwarter et al., Remote Sens. Environ. 269, 2022).
 - Intensity of an echo = sum over its sub-rays of ``energy * reflectance * |cos incidence| *
-  min(1, (intensity_reference_range_m / r) ** 2)``: a Lambertian target (the LIDAR equation for an
+  min(1, (intensity_reference_range_m / r) ** 2)``, the incidence being that of the beam axis on the
+  triangle a sub-ray hit (within the footprint the directions differ by half the divergence, a
+  change of |cos| below 2e-3 for 3 mrad, so the axis stands for all): a Lambertian target (the LIDAR equation for an
   extended target, received power ~ rho cos(theta) / r^2; Jelalian, "Laser Radar Systems", 1992),
   normalised so a white (rho = 1) surface at normal incidence within the reference range returns 1.
 - Loss of weak returns: echoes with intensity below ``min_return_intensity`` are not detected. The
@@ -279,7 +281,9 @@ class _Pattern:
     ring: np.ndarray  # (B,) uint16
     time_index: np.ndarray  # (B,) index into unique_t_s
     unique_t_s: np.ndarray  # (T,) distinct firing offsets
-    rays_s: np.ndarray  # (S * B, 3) sub-ray directions, sub-ray-major: rays_s[:B] are the beam axes
+    # (S * B, 3) float32 sub-ray directions, sub-ray-major: rays_s[:B] are the beam axes. float32 as
+    # they are cast (Open3D takes float32 rays), and half the memory a scan reads to build its rays.
+    rays_s: np.ndarray
     energy: np.ndarray  # (S,) pulse-energy share of each sub-ray
     ray_energy: np.ndarray  # (S * B,) float32, the share of every ray
 
@@ -357,12 +361,13 @@ class Lidar:
         cfg = self.config
         alpha, beta, energy = subray_offsets(cfg.beam_divergence_mrad, cfg.subrays)
         if len(energy) == 1:
-            rays = dirs
+            rays = dirs.astype(np.float32)
         else:
             u, v = _perpendicular_basis(dirs)
             ca, sa = np.cos(alpha)[None, :, None], np.sin(alpha)[None, :, None]
             off = np.cos(beta)[None, :, None] * u[:, None, :] + np.sin(beta)[None, :, None] * v[:, None, :]
-            rays = np.ascontiguousarray((ca * dirs[:, None, :] + sa * off).transpose(1, 0, 2).reshape(-1, 3))
+            rays = np.ascontiguousarray((ca * dirs[:, None, :] + sa * off).transpose(1, 0, 2).reshape(-1, 3),
+                                        np.float32)
         for arr in (dirs, unique_t, time_index, ring, rays, energy):
             arr.flags.writeable = False
         ray_energy = np.repeat(energy.astype(np.float32), len(dirs))
@@ -402,7 +407,7 @@ class Lidar:
 
     def _run(self, scene, world_from_body: PoseLike, *, t0_s: float, rng: np.random.Generator,
              frame: str = "world", want_misses: bool = False) -> _ScanResult:
-        from scenes.raycast import is_rotation, rotate_rows, unit_rays
+        from scenes.raycast import _RawCast, is_rotation, rotate_rows, unit_rays
 
         cfg = self.config
         check_choice("frame", frame, ("world", "sensor"))
@@ -418,9 +423,11 @@ class Lidar:
         if moving:
             rot, org = w_from_s[:, :3, :3], w_from_s[:, :3, 3]
             ray_time = np.tile(pat.time_index, n_sub) if n_sub > 1 else pat.time_index
-            dirs_w = np.einsum("nij,nj->ni", rot[ray_time], pat.rays_s)
-            origins_w = org[ray_time]
-            hits = scene.cast(origins_w, dirs_w, range_max_m=cfg.range_max_m)
+            hits = scene.cast(org[ray_time], np.einsum("nij,nj->ni", rot[ray_time], pat.rays_s),
+                              range_max_m=cfg.range_max_m)
+            # beam axes (float64) and origins per pulse, for the points
+            dirs_w = np.einsum("nij,nj->ni", rot[pat.time_index], pat.directions_s)
+            origins_w = org[pat.time_index]
         else:
             rot, org = w_from_s[:3, :3], w_from_s[:3, 3]
             origins_w = org  # one shared origin
@@ -431,12 +438,11 @@ class Lidar:
                 hits = scene.cast(org, rotate_rows(pat.rays_s, rot), range_max_m=cfg.range_max_m)
 
         # Echoes per pulse from the sub-ray hits inside the range window, detected and selected.
-        valid = hits.hit & (hits.t_m >= cfg.range_min_m) if cfg.range_min_m > 0 else hits.hit
-        raw = hits._raw
-        if raw is not None and len(raw.rays) == len(hits.t_m):  # Open3D's answer at hand: one fused kernel
+        if isinstance(hits._raw, _RawCast):  # Open3D's answer at hand: one fused kernel
             echo_ray, echo_beam, echo_range, echo_energy, rank, count, instance_id, class_id = self._returns_fused(
-                hits, valid, n_beams, pat.energy)
+                hits, n_beams, pat.energy)
         else:
+            valid = hits.hit & (hits.t_m >= cfg.range_min_m) if cfg.range_min_m > 0 else hits.hit
             echo_ray, echo_beam, echo_range, echo_energy, rank, count = self._returns_numpy(
                 hits, valid, n_beams, pat.ray_energy)
             labels = hits.take(echo_ray)  # labels of the returned sub-rays only
@@ -521,32 +527,40 @@ class Lidar:
                 rank, count = rank[keep], count[keep]
         return echo_ray, echo_beam, echo_range, echo_energy, rank, count
 
-    def _returns_fused(self, hits, valid, n_beams, energy):
+    def _returns_fused(self, hits, n_beams, energy):
         """:meth:`_returns_numpy` plus instance and class ids, in one numba pass over Open3D's answer
-        (``hits`` straight from a cast). Same values, same bytes."""
+        (``hits`` straight from a cast to ``range_max_m``; the kernel applies the range window to
+        Open3D's ``t`` itself). Same values, same bytes."""
         cfg = self.config
         raw = hits._raw
         tables = raw.tables
         c = np.ascontiguousarray
         return _returns_kernel(
-            c(hits.t_m), c(valid), c(raw.hit), c(raw.primitive_ids, np.uint32), c(raw.normals, np.float32),
-            c(raw.rays, np.float32),
+            c(raw.t, np.float32), np.float32(cfg.range_min_m), np.float32(cfg.range_max_m),
+            c(raw.primitive_ids, np.uint32), c(raw.normals, np.float32), c(raw.rays, np.float32),
             np.asarray(tables.reflectance, np.float32), np.asarray(tables.instance, np.int64),
-            np.asarray(tables.class_id, np.int32), tables.triangle_count, np.asarray(energy, np.float32), n_beams,
+            np.asarray(tables.class_id, np.int32), np.asarray(energy, np.float32), n_beams,
             np.float32(cfg.intensity_reference_range_m), np.float32(cfg.echo_separation_m),
             np.float32(cfg.min_return_intensity), _MODE_CODES[cfg.returns], cfg.max_returns)
 
-    def _energy(self, hits, range_m: np.ndarray, subray_energy=None) -> np.ndarray:
+    def _energy(self, hits, range_m: np.ndarray, subray_energy=None, n_beams: int | None = None) -> np.ndarray:
         """float32 received energy of every ray of ``hits`` at ranges ``range_m`` (N,).
 
         ``reflectance * |cos incidence| * min(1, (r_ref / r) ** 2) [* sub-ray energy]`` (module doc);
-        0 for a miss (its reflectance and cosine are 0, its range inf).
+        0 for a miss (its reflectance and cosine are 0, its range inf). With ``n_beams`` (all the
+        sub-rays of a cast, sub-ray-major) the incidence is the beam axis's: rays ``[:n_beams]``.
         """
         ref = np.float32(self.config.intensity_reference_range_m)
         with np.errstate(divide="ignore"):
             gain = np.square(ref / range_m, dtype=np.float32)
         np.minimum(gain, np.float32(1.0), out=gain)
-        e = hits.lambertian_return
+        raw = hits._raw
+        if n_beams is not None and raw is not None:
+            axes = np.tile(raw.rays[:n_beams, 3:], (len(range_m) // n_beams, 1))
+            e = hits.reflectance
+            e *= np.abs(np.einsum("ij,ij->i", raw.normals, axes))  # n0 a0 + n1 a1 + n2 a2, in this order
+        else:
+            e = hits.lambertian_return
         e *= gain
         if subray_energy is not None:
             e *= subray_energy
@@ -565,7 +579,7 @@ class Lidar:
         sep = np.float32(self.config.echo_separation_m)
         # (S, B) layout: row s holds sub-ray s of every pulse, so reductions run across pulses.
         t = hits.t_m if self.config.range_min_m <= 0 else np.where(valid, hits.t_m, np.float32(np.inf))
-        e = self._energy(hits, t, ray_energy)  # 0 where t = inf
+        e = self._energy(hits, t, ray_energy, n_beams)  # 0 where t = inf
         r2 = t.reshape(n_sub, n_beams)  # inf where no valid hit
         e2 = e.reshape(n_sub, n_beams)
         hit2 = valid.reshape(n_sub, n_beams)
@@ -803,15 +817,22 @@ def _segment_sum_f32(a, start, n):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _returns_kernel(t_m, valid, hit, prim, normals, rays, refl_tab, inst_tab, cls_tab, n_tri, sub_energy,
-                    n_beams, ref_m, sep_m, min_intensity, mode, max_returns):  # pragma: no cover - compiled
+def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, inst_tab, cls_tab, sub_energy,
+                    n_beams, ref_m, sep_m, min_intensity, mode, max_returns):  # pragma: no cover
     """Echoes of every pulse from one cast's Open3D answer, detected and selected.
 
-    Rays are sub-ray-major (ray = s * n_beams + pulse). Per returned point, in (pulse, range) order:
-    strongest sub-ray, pulse, range (float32), intensity (float32), rank, echo count, instance id,
-    class id. See Lidar._returns_numpy, which this reproduces.
+    ``t_raw``: Open3D's float32 ``t_hit`` (inf on a miss); a sub-ray counts where ``range_min <= t <=
+    range_max`` (float32). Rays are sub-ray-major (ray = s * n_beams + pulse). Per returned point, in
+    (pulse, range) order: strongest sub-ray, pulse, range (float32), intensity (float32), rank, echo
+    count, instance id, class id. See Lidar._returns_numpy, which this reproduces.
+
+    A pulse whose sub-ray energies add up to less than ``min_intensity`` is dropped before its
+    echoes are formed: an echo's energy is a float32 sum of some of those (non-negative) energies,
+    at most n_sub float32 roundings (under 61 * 6e-8) above their exact sum, so no echo of such a
+    pulse could pass detection; the 1e-4 margin covers the roundings.
     """
     n_sub = len(sub_energy)
+    t_m = t_raw
     out_ray = np.empty(len(t_m), np.int64)
     out_beam = np.empty(len(t_m), np.int64)
     out_range = np.empty(len(t_m), np.float32)
@@ -833,22 +854,25 @@ def _returns_kernel(t_m, valid, hit, prim, normals, rays, refl_tab, inst_tab, cl
     n_out = 0
     for b in range(n_beams):
         for s in range(n_sub):  # a pulse into open sky returns nothing: skip it at once
-            if valid[s * n_beams + b]:
+            r = t_m[s * n_beams + b]
+            if r >= range_min and r <= range_max and r < inf:
                 break
         else:
             continue
+        a0, a1, a2 = rays[b, 3], rays[b, 4], rays[b, 5]  # the beam axis (sub-ray 0): its incidence
         near = inf
         far = zero_f
+        total = 0.0
         for s in range(n_sub):
             i = s * n_beams + b
-            if not valid[i]:  # what the formulas below give without a valid hit: no range, no energy
+            r = t_m[i]
+            if not (r >= range_min and r <= range_max and r < inf):  # no valid hit: no range, no energy
                 tv[s] = inf
                 ev[s] = zero_f
                 wv[s] = zero_f
                 continue
-            r = t_m[i]
             tri = prim[i]  # a valid ray hit a triangle
-            dot = normals[i, 0] * rays[i, 3] + normals[i, 1] * rays[i, 4] + normals[i, 2] * rays[i, 5]
+            dot = normals[i, 0] * a0 + normals[i, 1] * a1 + normals[i, 2] * a2
             gain = ref_m / r
             gain = gain * gain
             if gain > one_f:
@@ -860,12 +884,13 @@ def _returns_kernel(t_m, valid, hit, prim, normals, rays, refl_tab, inst_tab, cl
             tv[s] = r
             ev[s] = e
             wv[s] = r * e
+            total += e
             if r < near:
                 near = r
             if r > far:
                 far = r
-        if not near < inf:
-            continue
+        if min_intensity > zero_f and total * (1.0 + 1e-4) < min_intensity:
+            continue  # too weak for any of its echoes to be detected (see above)
         n_echo = 0
         if n_sub == 1:  # one ray per pulse: its own range and energy
             e_ray[0] = b
@@ -957,8 +982,7 @@ def _returns_kernel(t_m, valid, hit, prim, normals, rays, refl_tab, inst_tab, cl
     inst = np.empty(n_out, inst_tab.dtype)
     cls = np.empty(n_out, cls_tab.dtype)
     for j in range(n_out):
-        i = ray[j]
-        tri = prim[i] if hit[i] else n_tri
+        tri = prim[ray[j]]  # every returned sub-ray hit a triangle within the range window
         inst[j] = inst_tab[tri]
         cls[j] = cls_tab[tri]
     return (ray, out_beam[:n_out], out_range[:n_out], out_energy[:n_out], out_rank[:n_out], out_count[:n_out],

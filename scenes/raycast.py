@@ -291,22 +291,43 @@ class _RawCast:
     """What one cast_rays call answered, plus the label tables of the scene it ran on.
 
     ``t`` is read at once; primitive ids, normals and barycentric coordinates stay Open3D tensors
-    until first read, so a sensor that needs ranges only does not pay for them.
+    until first read, so a sensor that needs ranges only does not pay for them. ``hit`` (a triangle
+    within ``range_max``: a number, or one per ray) is computed from ``t`` when first read unless
+    given; a sensor whose kernel reads ``t`` and the range limits itself never builds it.
     """
 
-    __slots__ = ("origins_w", "rays", "offset_m", "t", "hit", "tables", "_answer", "_cache")
+    __slots__ = ("origins_w", "rays", "offset_m", "t", "_hit", "range_max", "tables", "_answer", "_cache")
 
-    def __init__(self, origins_w, rays, offset_m, t, hit, answer, tables):
+    def __init__(self, origins_w, rays, offset_m, t, hit, answer, tables, range_max=np.inf):
         # (N, 3) float64 (possibly a broadcast view), (1, 3) for one origin shared by N rays, or None:
         # the origins are those of the rays
         self.origins_w = origins_w
         self.rays = rays  # (N, 6) float32 as cast: origins shifted by offset_m, unit directions
         self.offset_m = offset_m
         self.t = t  # (N,) float32 (inf on a miss)
-        self.hit = hit
+        self._hit = hit  # (N,) bool, or None until first read
+        self.range_max = range_max
         self.tables = tables  # _Active
         self._answer = answer  # the dict cast_rays returned (Open3D tensors, or numpy arrays)
         self._cache = {}
+
+    @property
+    def hit(self) -> np.ndarray:
+        if self._hit is None:
+            t, range_max = self.t, self.range_max
+            if np.ndim(range_max) == 0 and range_max == np.inf:
+                self._hit = t < np.inf
+            elif np.ndim(range_max) == 0 and range_max < 1e38:  # finite in float32 too: t <= it excludes inf
+                self._hit = t <= range_max
+            else:
+                self._hit = (t <= range_max) & (t < np.inf)
+        return self._hit
+
+    def t_in_range(self) -> np.ndarray:
+        """float32 (N,) ``t`` where ``hit``, inf elsewhere (a fresh array: callers may change it)."""
+        if np.ndim(self.range_max) == 0 and self.range_max == np.inf:
+            return self.t.copy()
+        return np.where(self.hit, self.t, np.float32(np.inf))
 
     def _field(self, key: str) -> np.ndarray:
         value = self._cache.get(key)
@@ -385,13 +406,13 @@ class Hits:
     coordinates at the hit (barycentric interpolation of the corners), NaN where none or a miss.
     cos_incidence: float32 |cos| of the angle between ray and normal, 0 on a miss.
 
-    Fields after ``hit`` are computed on first access from what Open3D returned (and kept), so a
-    sensor pays only for what it reads. ``take`` keeps them lazy (computed for the selected rays
+    Every field is computed on first access from what Open3D returned (and kept), so a sensor pays
+    only for what it reads. ``take`` keeps them lazy (computed for the selected rays
     only); ``dataclasses.replace`` gives an ordinary Hits.
     """
 
-    t_m: np.ndarray
-    hit: np.ndarray
+    t_m: np.ndarray = _LazyField()
+    hit: np.ndarray = _LazyField()
     point_w: np.ndarray = _LazyField()
     normal_w: np.ndarray = _LazyField()
     instance_id: np.ndarray = _LazyField()
@@ -411,7 +432,8 @@ class Hits:
                 raise TypeError(f"Hits() missing field(s): {', '.join(missing)}")
 
     def __len__(self) -> int:
-        return len(self.t_m)
+        t = self.__dict__.get("t_m", _LAZY)
+        return len(t if t is not _LAZY else self._raw.t)
 
     @property
     def albedo(self) -> np.ndarray:
@@ -466,6 +488,10 @@ class Hits:
         if raw is None:
             raise AttributeError(name)
         tables = raw.tables
+        if name == "t_m":
+            return raw.t_in_range()
+        if name == "hit":
+            return raw.hit
         if name == "instance_id":
             return tables.instance.take(self._tri())
         if name == "class_id":
@@ -916,17 +942,20 @@ def rays_from_pose(directions_h: np.ndarray, rotation: np.ndarray, origin: np.nd
 
 
 def unit_rays(directions: np.ndarray, rotation: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    """:func:`rays_from_pose` for unit (N, 3) float64 ``directions`` and an orthonormal ``rotation``,
-    in one compiled pass: the same bytes, about twice as fast, and no (N, 4) homogeneous copy."""
+    """:func:`rays_from_pose` for unit (N, 3) ``directions`` and an orthonormal ``rotation``, in one
+    compiled pass: the same bytes, about twice as fast, and no (N, 4) homogeneous copy. float32
+    directions are read as they are (the products run in float64 all the same)."""
     out = np.empty((len(directions), 6), np.float32)
-    _rays_kernel(np.ascontiguousarray(directions, np.float64), np.ascontiguousarray(rotation, np.float64),
+    d = directions if getattr(directions, "dtype", None) == np.float32 else np.asarray(directions, np.float64)
+    _rays_kernel(np.ascontiguousarray(d), np.ascontiguousarray(rotation, np.float64),
                  np.ascontiguousarray(origin, np.float64), out)
     return out
 
 
 @numba.njit(cache=True, nogil=True)
 def _rays_kernel(dirs, rot, origin, out):  # pragma: no cover - compiled
-    """float32 (N, 6) rays ``[origin, rot @ d]`` of unit directions dirs (N, 3) float64, into ``out``.
+    """float32 (N, 6) rays ``[origin, rot @ d]`` of unit directions dirs (N, 3) float64 or float32
+    (widened to float64), into ``out``.
 
     The bytes of :func:`rays_from_pose`: the sums in its order, in float64, rounded once (the trailing
     ``+ 0.0`` is its ``1 * 0`` term, which turns a sum of negative zeros into +0). Serial: a parallel
@@ -1365,17 +1394,8 @@ class Scene:
         else:
             ans = act.scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=self.nthreads)
         t = ans["t_hit"].numpy() if not isinstance(ans["t_hit"], np.ndarray) else ans["t_hit"]
-        if np.ndim(range_max) == 0 and range_max == np.inf:
-            hit = t < np.inf
-            t_m = t.copy()  # the caller may change t_m in place; the lazy fields read t
-        elif np.ndim(range_max) == 0 and range_max < 1e38:  # finite in float32 too: t <= it excludes inf
-            hit = t <= range_max
-            t_m = np.where(hit, t, np.float32(np.inf))
-        else:
-            hit = (t <= range_max) & (t < np.inf)
-            t_m = np.where(hit, t, np.float32(np.inf))
-        raw = _RawCast(origins, rays, self.raw_offset_m, t, hit, ans, act)
-        return Hits(t_m, hit, _reflectance_lut=self._reflectance_lut, _albedo_lut=self._albedo_lut, _raw=raw)
+        raw = _RawCast(origins, rays, self.raw_offset_m, t, None, ans, act, range_max=range_max)
+        return Hits(_reflectance_lut=self._reflectance_lut, _albedo_lut=self._albedo_lut, _raw=raw)
 
     def _cast_within(self, act: _Active, rays: np.ndarray, range_max: float) -> dict:
         """cast_rays' answer for rays that only count within ``range_max`` metres: an any-hit test

@@ -51,17 +51,19 @@ def test_unit_rays_equal_rays_from_pose():
         rot = np.eye(3) if k == 0 else rotation_from_ypr(*rng.uniform(-3, 3, 3))
         origin = rng.uniform(-1e3, 1e3, 3)
         assert unit_rays(d, rot, origin).tobytes() == rays_from_pose(homogeneous(d), rot, origin).tobytes()
+        d32 = d.astype(np.float32)  # as a scan pattern holds its sub-rays: read as float32, summed in float64
+        assert unit_rays(d32, rot, origin).tobytes() == rays_from_pose(homogeneous(d32), rot, origin).tobytes()
 
 
-def _random_hits(rng, n_beams, n_sub, n_tri=50):
-    """A Hits as Scene.cast builds it, from a random Open3D-like answer: clustered ranges (echo
-    splits, ties, misses), random triangles, normals and unit directions."""
+def _random_hits(rng, n_beams, n_sub, range_max_m, n_tri=50):
+    """A Hits as Scene.cast to ``range_max_m`` builds it, from a random Open3D-like answer: clustered
+    ranges (echo splits, ties, misses, some beyond the range), random triangles, normals and unit
+    directions."""
     n = n_beams * n_sub
     base = rng.uniform(0.5, 40.0, n_beams)
     t = (np.tile(base, n_sub) + rng.choice([0.0, 0.0, 0.1, 0.7, 2.0], n) * rng.random(n)).astype(np.float32)
     t[rng.random(n) < 0.25] = np.inf
     t[rng.random(n) < 0.05] = np.float32(base[0])  # some exact ties
-    hit = t < np.inf
     prim = rng.integers(0, n_tri, n).astype(np.uint32)
     normals = rng.normal(size=(n, 3)).astype(np.float32)
     d = rng.normal(size=(n, 3))
@@ -74,9 +76,10 @@ def _random_hits(rng, n_beams, n_sub, n_tri=50):
                      np.r_[rng.integers(0, 4, n_tri), -1].astype(np.int32), np.zeros(n_tri + 1, np.int32),
                      reflectance, None, n_tri)
     answer = {"primitive_ids": prim, "primitive_normals": normals, "primitive_uvs": np.zeros((n, 2), np.float32)}
-    raw = _RawCast(None, rays, np.zeros(3), t, hit, answer, tables)
-    return Hits(t.copy(), hit, _reflectance_lut=np.zeros(1, np.float32), _albedo_lut=np.zeros((1, 3), np.float32),
-                _raw=raw)
+    raw = _RawCast(None, rays, np.zeros(3), t, None, answer, tables, range_max=range_max_m)
+    hits = Hits(_reflectance_lut=np.zeros(1, np.float32), _albedo_lut=np.zeros((1, 3), np.float32), _raw=raw)
+    assert (t[~hits.hit] > range_max_m).sum() > 0 and (hits.t_m[~hits.hit] == np.inf).all()
+    return hits
 
 
 @pytest.mark.parametrize("case", [
@@ -97,10 +100,10 @@ def test_returns_kernel_equals_numpy(case):
     lidar = Lidar(cfg)
     pat = lidar._pattern(0.0)
     n_beams, n_sub = len(pat.directions_s), len(pat.energy)
-    hits = _random_hits(rng, n_beams, n_sub)
+    hits = _random_hits(rng, n_beams, n_sub, cfg.range_max_m)
     valid = hits.hit & (hits.t_m >= cfg.range_min_m) if cfg.range_min_m > 0 else hits.hit
     ref = lidar._returns_numpy(hits, valid, n_beams, pat.ray_energy)
-    got = lidar._returns_fused(hits, valid, n_beams, pat.energy)
+    got = lidar._returns_fused(hits, n_beams, pat.energy)
     assert len(ref[0]) > 100
     if n_sub > 1:
         assert (ref[5] > 1).any() or case.get("returns") in ("first", "strongest", "last")
