@@ -330,14 +330,18 @@ def optical_rays(config: CameraConfig) -> np.ndarray:
 
 @functools.lru_cache(maxsize=16)
 def _ray_tables(config: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(optical rays (N, 3) float64, cos to the axis (N,) float32, per-ray cast range (N,) float64)."""
+    """(optical rays (N, 3) float32, cos to the axis (N,) float32, per-ray cast range (N,) float64).
+
+    The rays in float32, as they are cast (Open3D takes float32): half the memory a frame reads to
+    rotate them into the world (:func:`scenes.raycast.unit_rays` still sums in float64)."""
     rays = optical_rays(config)
     cos_axis = np.ascontiguousarray(rays[:, 2])
     reach = config.range_max_m / cos_axis
     cos32 = cos_axis.astype(np.float32)
-    for arr in (cos32, reach):
+    rays32 = rays.astype(np.float32)
+    for arr in (rays32, cos32, reach):
         arr.setflags(write=False)
-    return rays, cos32, reach
+    return rays32, cos32, reach
 
 
 @dataclass(frozen=True)
@@ -399,18 +403,20 @@ def _labels_and_depth(hits, cos_axis: np.ndarray, range_min_m: float):
     """Planar depth, ray range and valid mask of a frame, and its label fields, in one pass over the pixels.
 
     Fills the fields :class:`~scenes.raycast.Hits` would compute from Open3D's answer when first read
-    (``normal_w``, ``instance_id``, ``class_id``, ``material_id`` and the triangle index), with the same
-    values, so the frame and the shading read them without more passes. None where ``hits`` does not
-    come straight from a cast (then the caller computes the depth itself).
+    (``t_m``, ``hit``, ``normal_w``, ``instance_id``, ``class_id``, ``material_id`` and the triangle
+    index), with the same values, so the frame and the shading read them without more passes. None
+    where ``hits`` does not come straight from a cast to a per-pixel range (then the caller computes
+    the depth itself).
     """
-    from scenes.raycast import _LAZY
+    from scenes.raycast import _LAZY, _RawCast
 
     raw = getattr(hits, "_raw", None)
-    computed = [k for k in ("normal_w", "instance_id", "class_id", "material_id") if hits.__dict__.get(k, _LAZY)
-                is not _LAZY]
-    if raw is None or not hasattr(raw, "primitive_ids") or computed or hits.__dict__.get("_tri_index") is not None:
+    computed = [k for k in ("t_m", "hit", "normal_w", "instance_id", "class_id", "material_id")
+                if hits.__dict__.get(k, _LAZY) is not _LAZY]
+    if (not isinstance(raw, _RawCast) or np.ndim(raw.range_max) != 1 or computed
+            or hits.__dict__.get("_tri_index") is not None):
         return None
-    n = len(hits.t_m)
+    n = len(raw.t)
     tables = raw.tables
     normal = np.empty((n, 3), np.float32)
     instance = np.empty(n, tables.instance.dtype)
@@ -420,14 +426,17 @@ def _labels_and_depth(hits, cos_axis: np.ndarray, range_min_m: float):
     z = np.empty(n, np.float32)
     range_m = np.empty(n, np.float32)
     valid = np.empty(n, np.bool_)
+    hit = np.empty(n, np.bool_)
+    t_m = np.empty(n, np.float32)
     from scenes.shading import _k_labels
 
-    _k_labels(np.ascontiguousarray(hits.t_m), np.ascontiguousarray(raw.hit), raw.rays,
+    _k_labels(np.ascontiguousarray(raw.t, np.float32), np.ascontiguousarray(raw.range_max, np.float64), raw.rays,
               np.ascontiguousarray(raw.normals, np.float32), np.ascontiguousarray(raw.primitive_ids, np.uint32),
               np.uint32(tables.triangle_count), tables.instance, tables.class_id, tables.material_id, cos_axis,
-              np.float32(range_min_m), normal, instance, class_id, material, tri, z, range_m, valid)
-    hits.__dict__.update(normal_w=normal, instance_id=instance, class_id=class_id, material_id=material,
-                         _tri_index=tri)
+              np.float32(range_min_m), hit, t_m, normal, instance, class_id, material, tri, z, range_m, valid)
+    raw.hit = hit
+    hits.__dict__.update(t_m=t_m, hit=hit, normal_w=normal, instance_id=instance, class_id=class_id,
+                         material_id=material, _tri_index=tri)
     return z, range_m, valid
 
 
@@ -451,10 +460,10 @@ def render_frame(scene, config: CameraConfig, world_from_body: np.ndarray, rng: 
     with scene.pin_geometry():  # shadow rays test the geometry the primary rays hit, no rebuild between
         # Surfaces beyond range_max_m in planar depth are not seen: each ray reaches z = range_max_m.
         hits = scene.cast_unit_rays(rays, range_max_m=reach_m, origins_w=origin_w, raw_frame=True)
-        t_m = hits.t_m  # float32, inf where nothing is hit
-        hit = np.asarray(hits.hit, dtype=bool)
         a = config.depth_noise_a_per_m
         fused = _labels_and_depth(hits, cos_axis, config.range_min_m) if a == 0.0 else None
+        t_m = hits.t_m  # float32, inf where nothing is hit
+        hit = np.asarray(hits.hit, dtype=bool)
         if fused is not None:
             z, range_m, valid = fused
         else:

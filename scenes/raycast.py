@@ -313,6 +313,7 @@ class _RawCast:
 
     @property
     def hit(self) -> np.ndarray:
+        """bool (N,): a triangle within ``range_max`` (set by a kernel that computed it alongside)."""
         if self._hit is None:
             t, range_max = self.t, self.range_max
             if np.ndim(range_max) == 0 and range_max == np.inf:
@@ -322,6 +323,10 @@ class _RawCast:
             else:
                 self._hit = (t <= range_max) & (t < np.inf)
         return self._hit
+
+    @hit.setter
+    def hit(self, value: np.ndarray) -> None:
+        self._hit = value
 
     def t_in_range(self) -> np.ndarray:
         """float32 (N,) ``t`` where ``hit``, inf elsewhere (a fresh array: callers may change it)."""
@@ -843,12 +848,56 @@ def _rows(a: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 
 def _bbox(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) of (N, 3) points, column by column (10x faster than an axis-0 reduction)."""
+    """float64 (lo, hi) of the first three columns of (N, >= 3) points (NaN propagates, as in min/max).
+
+    One compiled pass over the rows when they are C-contiguous float32 or float64 (a camera's
+    300,000 shadow segments: 0.2 ms instead of 2 ms of strided column reductions)."""
     if len(points) == 1:
-        p = np.array(points[0], np.float64)
+        p = np.array(points[0, :3], np.float64)
         return p, p
+    if (isinstance(points, np.ndarray) and points.dtype in (np.float32, np.float64) and points.ndim == 2
+            and points.shape[1] >= 3 and points.flags.c_contiguous):
+        out = np.empty((2, 3))
+        _bbox_kernel(points, out)
+        return out[0], out[1]
     cols = [points[:, i] for i in range(3)]
     return np.array([c.min() for c in cols], np.float64), np.array([c.max() for c in cols], np.float64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _lengths_ok_kernel(arr, allow_inf):  # pragma: no cover - compiled
+    """Every value >= 0 (not NaN), and finite unless ``allow_inf`` (no early exit: it vectorises)."""
+    bad = 0
+    for i in range(len(arr)):
+        v = arr[i]
+        bad |= np.int64(not v >= 0.0) | np.int64((not allow_inf) and v == np.inf)
+    return bad == 0
+
+
+@numba.njit(cache=True, nogil=True)
+def _bbox_kernel(points, out):  # pragma: no cover - compiled
+    """out[0] = column minima, out[1] = column maxima of points[:, :3] (N >= 1); NaN for a column
+    holding a NaN."""
+    lo0, lo1, lo2 = np.inf, np.inf, np.inf
+    hi0, hi1, hi2 = -np.inf, -np.inf, -np.inf
+    nan0, nan1, nan2 = False, False, False
+    for i in range(len(points)):
+        x, y, z = np.float64(points[i, 0]), np.float64(points[i, 1]), np.float64(points[i, 2])
+        lo0 = x if x < lo0 else lo0
+        hi0 = x if x > hi0 else hi0
+        lo1 = y if y < lo1 else lo1
+        hi1 = y if y > hi1 else hi1
+        lo2 = z if z < lo2 else lo2
+        hi2 = z if z > hi2 else hi2
+        nan0 |= x != x
+        nan1 |= y != y
+        nan2 |= z != z
+    out[0, 0], out[0, 1], out[0, 2] = lo0, lo1, lo2
+    out[1, 0], out[1, 1], out[1, 2] = hi0, hi1, hi2
+    for c, bad in ((0, nan0), (1, nan1), (2, nan2)):
+        if bad:
+            out[0, c] = np.nan
+            out[1, c] = np.nan
 
 
 def _as_length(name: str, value) -> float:
@@ -870,7 +919,11 @@ def _as_lengths(name: str, value, n: int, *, allow_inf: bool = True) -> np.ndarr
         raise InputError(f"{name} must be a number or an array of N numbers, got {value!r}") from None
     if arr.ndim > 1 or (arr.ndim == 1 and len(arr) != n):
         raise InputError(f"{name} must be a number or an array of {n} numbers, got shape {arr.shape}")
-    if np.isnan(arr).any() or (arr < 0).any() or (not allow_inf and np.isinf(arr).any()):
+    if arr.ndim == 1 and arr.flags.c_contiguous:  # one compiled pass (a camera frame's 300,000 ranges)
+        ok = _lengths_ok_kernel(arr, allow_inf)
+    else:
+        ok = not (np.isnan(arr).any() or (arr < 0).any() or (not allow_inf and np.isinf(arr).any()))
+    if not ok:
         bad = arr[np.isnan(arr) | (arr < 0) | (np.isinf(arr) & (not allow_inf))].ravel()[0]
         raise InputError(f"{name} must be >= 0, got {bad}")
     return np.broadcast_to(arr, (n,))
@@ -1446,14 +1499,16 @@ class Scene:
         occluded = act.scene.test_occlusions(o3d.core.Tensor.from_numpy(rays), tfar=1.0, nthreads=self.nthreads)
         return occluded.numpy().astype(bool) & (length > 0)
 
-    def cast_any_segments(self, segments_w, *, reach_m: float | None = None, raw_frame: bool = False) -> np.ndarray:
+    def cast_any_segments(self, segments_w, *, reach_m: float | None = None, raw_frame: bool = False,
+                          starts_box=None) -> np.ndarray:
         """:meth:`cast_any` for segments a sensor has built: the fast path, no per-ray checks.
 
         ``segments_w`` (N, 6) float32 C-contiguous ``[sx, sy, sz, vx, vy, vz]``: each segment runs
         from its start s to s + v (v is not normalised; its length is the segment's, > 0), in world
         metres, or shifted by :attr:`raw_offset_m` when ``raw_frame``. ``reach_m``: the longest
-        segment length if the caller knows it (else computed). Returns bool (N,): does anything lie
-        on the segment. One Open3D test_occlusions call.
+        segment length if the caller knows it (else computed); ``starts_box``: (lo, hi) corners of
+        the segment starts in the frame of ``segments_w``, if the caller has them (else computed).
+        Returns bool (N,): does anything lie on the segment. One Open3D test_occlusions call.
         """
         seg = segments_w
         if not (isinstance(seg, np.ndarray) and seg.dtype == np.float32 and seg.ndim == 2 and seg.shape[1] == 6):
@@ -1463,7 +1518,8 @@ class Scene:
         if n == 0:
             return np.zeros(0, bool)
         seg = np.ascontiguousarray(seg)
-        lo, hi = _bbox(seg)
+        lo, hi = _bbox(seg) if starts_box is None else (np.asarray(starts_box[0], np.float64),
+                                                         np.asarray(starts_box[1], np.float64))
         if raw_frame:
             lo, hi = lo + self.raw_offset_m, hi + self.raw_offset_m
         elif self.raw_offset_m.any():

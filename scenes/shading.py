@@ -924,14 +924,16 @@ def _planar(a) -> np.ndarray:
 
 # ---- fused per-pixel kernels (numba) ------------------------------------------------------------
 #
-# The full-mode shading of :func:`render_rgb` as three per-pixel kernels that read Open3D's answer
-# and the cached tables directly: ``_k_surface`` (textured colour, texture kind, sun-facing flag per
-# hit pixel), ``_k_segments`` (the shadow segments of the sun-facing pixels) and ``_k_light`` (sun,
-# sky and bounce light, haze, tone map and sRGB for the hit pixels; the sky for the misses), writing
-# the uint8 image; and ``_k_labels``, which :mod:`scenes.camera` uses for a frame's depth, normals
-# and ids. Each pixel is independent (prange, no reductions), so the result does not depend on the
-# thread count. :func:`_render_rgb_numpy` is the array-at-a-time reference they are tested against
-# (tests/scenes/test_shading_kernels.py). Differences from it: texture lookups are exact bilinear
+# The full-mode shading of :func:`render_rgb` as two kernels that read Open3D's answer and the cached
+# tables directly: ``_k_segments`` (the shadow segments of the sun-facing hit pixels, compacted in
+# pixel order) and, after the one occlusion cast, ``_k_shade`` (per pixel: textured colour, then sun,
+# sky and bounce light, haze, tone map and sRGB; the sky for the misses), writing the uint8 image;
+# and ``_k_labels``, which :mod:`scenes.camera` uses for a frame's depth, normals and ids. In
+# ``_k_shade`` and ``_k_labels`` each pixel is independent (prange, no reductions), so the result
+# does not depend on the thread count; ``_k_shade`` deals out blocks of 1,024 pixels in stripes, so
+# each thread gets some sky, crowns and ground (in halves, the ground half finished first and its
+# thread idled: a quarter of the kernel's time on two cores). :func:`_render_rgb_numpy` is the
+# array-at-a-time reference they are tested against (tests/scenes/test_shading_kernels.py). Differences from it: texture lookups are exact bilinear
 # (trilinear) interpolation in the baked arrays, where cv2.remap rounds the interpolation weights to
 # 1/32 texel and the reference adds the 3-D atlas offsets in float32. On the README scene 27 of
 # 921,600 colour values differ, each by one 8-bit step; depth, normals and ids are the same bytes.
@@ -958,16 +960,11 @@ def _nb_hash01(ix, iy, iz, seed):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _nb_wrap(x, period):
-    k = np.floor(x * np.float32(1.0 / period)) * np.float32(period)
-    return x - k
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
 def _nb_tex2(tex, x, y):
-    """Bilinear sample (4 channels) of the periodic (256, 256, 4) texture [row y, column x]."""
-    x = _nb_wrap(x, 256.0)
-    y = _nb_wrap(y, 256.0)
+    """Bilinear sample (4 channels) of the periodic (256, 256, 4) texture [row y, column x].
+
+    The period is applied to the integer texel index (``& 255``); the fraction ``x - floor(x)`` is
+    exact in float32 at any coordinate, so no wrap of x itself is needed."""
     x0f, y0f = np.floor(x), np.floor(y)
     fx, fy = x - x0f, y - y0f
     gx, gy = np.float32(1.0) - fx, np.float32(1.0) - fy
@@ -982,9 +979,8 @@ def _nb_tex2(tex, x, y):
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _nb_tex3(tex, x, y, z):
-    """Trilinear sample (4 channels) of the periodic (64, 64, 64, 4) texture stored [z, y, x]."""
-    x = _nb_wrap(x, 64.0)
-    y = _nb_wrap(y, 64.0)
+    """Trilinear sample (4 channels) of the periodic (64, 64, 64, 4) texture stored [z, y, x] (the
+    period applied to the texel indices, as in :func:`_nb_tex2`)."""
     x0f, y0f, z0f = np.floor(x), np.floor(y), np.floor(z)
     fx, fy, fz = x - x0f, y - y0f, z - z0f
     x0, y0, z0 = int(x0f) & 63, int(y0f) & 63, int(z0f) & 63
@@ -1023,123 +1019,62 @@ def _nb_ground(base, moss, dry, f, km, kd):
     return col * f
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _k_surface(hit, d, t, origin, normal, material_id, class_id, instance_id, tri, bary, uv_table, has_uv,
-               mat_table, kind_table, class_kind, tree_ids, crown_lo, crown_rows, crown_base, crown_span, tex2, tex3,
-               sun,
-               colour, kind_out, facing):
-    """Per hit pixel j: textured colour (N, 3), texture kind, faces the sun (rows of misses: only facing set)."""
-    for j in numba.prange(len(hit)):
-        if not hit[j]:
-            facing[j] = False
-            continue
-        k = j
-        m = material_id[j]
-        kd = kind_table[m]
-        if kd == 0:
-            kd = class_kind[class_id[j]]
-        kind_out[k] = kd
-        zf = np.float64(t[j] * d[j, 2]) + origin[2]  # float64 height, as Hits.point_w has it
-        px, py, pz = _nb_point(d, t, origin, j, 0), _nb_point(d, t, origin, j, 1), np.float32(zf)
-        r, g, b = mat_table[m, 0], mat_table[m, 1], mat_table[m, 2]
-        if kd == 1 or kd == 2:  # bark, foliage: the per-tree tint (tree_tint)
-            iid = instance_id[j]
-            r1 = _nb_hash01(iid & 0xFFFFFFFF, iid >> 32, 1, 0x51A3)
-            r2 = _nb_hash01(iid & 0xFFFFFFFF, iid >> 32, 2, 0x51A3)
-            bright = np.float32(0.75) + np.float32(0.5) * r1
-            shift = np.float32(0.3) * (r2 - np.float32(0.5))
-            tr, tg, tb = bright * (np.float32(1.0) + shift), bright, bright * (np.float32(1.0) - shift)
-            if kd == 1:
-                tr = np.float32(1.0) + np.float32(0.4) * (tr - np.float32(1.0))
-                tg = np.float32(1.0) + np.float32(0.4) * (tg - np.float32(1.0))
-                tb = np.float32(1.0) + np.float32(0.4) * (tb - np.float32(1.0))
-            r, g, b = r * tr, g * tg, b * tb
-        if kd == 1:
-            u = np.float32(np.nan)
-            v2 = np.float32(np.nan)
-            if has_uv:
-                q = tri[j]
-                u0, v0 = uv_table[q, 0, 0], uv_table[q, 0, 1]
-                bu, bv = bary[j, 0], bary[j, 1]
-                u = u0 + bu * (uv_table[q, 1, 0] - u0) + bv * (uv_table[q, 2, 0] - u0)
-                v2 = v0 + bu * (uv_table[q, 1, 1] - v0) + bv * (uv_table[q, 2, 1] - v0)
-            if np.isfinite(u) and np.isfinite(v2):
-                t0, t1, t2, _ = _nb_tex2(tex2, u * np.float32(256.0), v2 * np.float32(48.0))
-                f = np.float32(0.55) * t2 + np.float32(0.45) * t0
-                crack = t1
-            else:
-                t0, t1, t2, _ = _nb_tex3(tex3, px * np.float32(40.0), py * np.float32(40.0), pz * np.float32(3.0))
-                f = np.float32(0.55) * t2 + np.float32(0.45) * t0
-                crack = t1
-            f = np.float32(0.35) + np.float32(1.3) * f
-            if crack < np.float32(0.3):
-                f *= np.float32(0.6)
-            r, g, b = r * f, g * f, b * f
-        elif kd == 2:
-            xa, ya, za = px * np.float32(12.0), py * np.float32(12.0), pz * np.float32(12.0)
-            xb, yb = px * np.float32(40.0) + np.float32(17.0), py * np.float32(40.0) + np.float32(17.0)
-            zb = pz * np.float32(40.0) + np.float32(17.0)
-            a0, a1, _, _ = _nb_tex3(tex3, xa, ya, za)
-            b0, b1, _, _ = _nb_tex3(tex3, xb, yb, zb)
-            clumps = np.float32(0.6) * a0 + np.float32(0.4) * b0
-            f = np.float32(0.45) + np.float32(1.1) * clumps * (
-                np.float32(0.5) + np.float32(0.5) * a1 + np.float32(0.9) * (b1 - np.float32(0.5)))
-            f *= np.float32(1.0) - np.float32(0.4) * _nb_smooth(0.4, 0.28, clumps)
-            tips = np.float32(0.35) * _nb_smooth(0.5, 0.65, clumps)
-            shade = np.float32(1.0)
-            iid = instance_id[j]
-            row = -1
-            if len(crown_rows):  # dense ids: a direct table
-                if crown_lo <= iid < crown_lo + len(crown_rows):
-                    row = crown_rows[iid - crown_lo]
-            elif len(tree_ids):
-                row = np.searchsorted(tree_ids, iid)
-                if row >= len(tree_ids) or tree_ids[row] != iid:
-                    row = -1
-            if row >= 0:
-                h = np.float32((zf - crown_base[row]) / crown_span[row])
-                if np.isfinite(h):
-                    h = min(max(h, np.float32(0.0)), np.float32(1.0))
-                else:
-                    h = np.float32(1.0)
-                shade = np.float32(0.5) + np.float32(0.5) * np.sqrt(h)
-            r, g, b = r * f, g * f, b * f
-            r = (r + tips * r * np.float32(0.5)) * shade
-            g = (g + tips * g * np.float32(0.2)) * shade
-            b = (b + tips * b * np.float32(-0.4)) * shade
-        elif kd == 3:
-            xc, yc = px * np.float32(3.0), py * np.float32(3.0)
-            xf, yf = px * np.float32(28.0) + np.float32(91.0), py * np.float32(28.0) + np.float32(91.0)
-            c0, _, c2, c3 = _nb_tex2(tex2, xc, yc)
-            f0, f1, f2, _ = _nb_tex2(tex2, xf, yf)
-            patch = (np.float32(0.45) * c0 + np.float32(0.3) * c3 + np.float32(0.25) * c2
-                     + np.float32(0.12) * (f0 - np.float32(0.5)))
-            moss = _nb_smooth(0.56, 0.64, patch)
-            dry = (np.float32(1.0) - moss) * (np.float32(0.5) * _nb_smooth(
-                0.6, 0.72, f2 + np.float32(0.3) * (f1 - np.float32(0.5))))
-            f = (np.float32(0.5) + np.float32(1.0) * f0) * (np.float32(0.55) + np.float32(0.9) * f1)
-            r, g, b = _nb_ground(r, moss, dry, f, np.float32(0.62), np.float32(1.6)), \
-                _nb_ground(g, moss, dry, f, np.float32(1.05), np.float32(1.4)), \
-                _nb_ground(b, moss, dry, f, np.float32(0.42), np.float32(1.1))
-        colour[k, 0] = min(max(r, np.float32(0.0)), np.float32(1.0))
-        colour[k, 1] = min(max(g, np.float32(0.0)), np.float32(1.0))
-        colour[k, 2] = min(max(b, np.float32(0.0)), np.float32(1.0))
-        fs = normal[j, 0] * sun[0] + normal[j, 1] * sun[1] + normal[j, 2] * sun[2]
-        facing[k] = fs > np.float32(0.0)
+@numba.njit(cache=True, nogil=True, inline="always")
+def _nb_faces_sun(hit, normal, sun, j):
+    return hit[j] and normal[j, 0] * sun[0] + normal[j, 1] * sun[1] + normal[j, 2] * sun[2] > np.float32(0.0)
+
+
+_SEGMENT_CHUNK = 8192
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _k_segments(li, d, t, origin, normal, sun, offset, eps, top_m, inv_sz, shadow_max_m, seg, reach_out):
-    """Shadow segments (K, 6) ``[start - offset, sun * length]`` of the hit pixels li (see shadow_segments)."""
-    for i in numba.prange(len(li)):
-        k = li[i]
-        j = k
-        reach = (top_m - _nb_point(d, t, origin, j, 2)) * inv_sz + np.float32(1.0)
-        reach = min(max(reach, np.float32(0.0)), shadow_max_m)
-        reach_out[i] = reach
+def _k_segments(hit, d, t, origin, normal, sun, offset, eps, top_m, inv_sz, shadow_max_m, seg, reach_out, li_out,
+                box_out):
+    """Shadow segments of the hit pixels whose normal faces the sun, in pixel order (see shadow_segments).
+
+    Row i of ``seg`` (``[start - offset, sun * length]``), ``reach_out[i]`` and ``li_out[i]`` (the
+    pixel) for the i-th such pixel; returns their count, and the corners of the segment starts in
+    ``box_out`` (2, 3) float64 (min row, max row; untouched for no segment). Chunks of pixels are
+    counted, then filled at their offsets, so the rows do not depend on the thread count."""
+    n = len(hit)
+    n_chunks = (n + _SEGMENT_CHUNK - 1) // _SEGMENT_CHUNK
+    start = np.zeros(n_chunks + 1, np.int64)
+    lo = np.full((n_chunks, 3), np.inf)  # per chunk: corners of its segment starts
+    hi = np.full((n_chunks, 3), -np.inf)
+    for q in numba.prange(n_chunks):
+        m = 0
+        for j in range(q * _SEGMENT_CHUNK, min(n, (q + 1) * _SEGMENT_CHUNK)):
+            if _nb_faces_sun(hit, normal, sun, j):
+                m += 1
+        start[q + 1] = m
+    for q in range(n_chunks):
+        start[q + 1] += start[q]
+    for q in numba.prange(n_chunks):
+        m = start[q]
+        lo0, lo1, lo2 = np.float32(np.inf), np.float32(np.inf), np.float32(np.inf)
+        hi0, hi1, hi2 = -np.float32(np.inf), -np.float32(np.inf), -np.float32(np.inf)
+        for j in range(q * _SEGMENT_CHUNK, min(n, (q + 1) * _SEGMENT_CHUNK)):
+            if not _nb_faces_sun(hit, normal, sun, j):
+                continue
+            reach = (top_m - _nb_point(d, t, origin, j, 2)) * inv_sz + np.float32(1.0)
+            reach = min(max(reach, np.float32(0.0)), shadow_max_m)
+            reach_out[m] = reach
+            li_out[m] = j
+            x = normal[j, 0] * eps + _nb_point(d, t, origin, j, 0) - offset[0]
+            y = normal[j, 1] * eps + _nb_point(d, t, origin, j, 1) - offset[1]
+            z = normal[j, 2] * eps + _nb_point(d, t, origin, j, 2) - offset[2]
+            seg[m, 0], seg[m, 1], seg[m, 2] = x, y, z
+            seg[m, 3], seg[m, 4], seg[m, 5] = reach * sun[0], reach * sun[1], reach * sun[2]
+            lo0, lo1, lo2 = min(lo0, x), min(lo1, y), min(lo2, z)
+            hi0, hi1, hi2 = max(hi0, x), max(hi1, y), max(hi2, z)
+            m += 1
+        lo[q, 0], lo[q, 1], lo[q, 2] = lo0, lo1, lo2
+        hi[q, 0], hi[q, 1], hi[q, 2] = hi0, hi1, hi2
+    if start[n_chunks]:
         for c in range(3):
-            seg[i, c] = normal[j, c] * eps + _nb_point(d, t, origin, j, c) - offset[c]
-            seg[i, 3 + c] = reach * sun[c]
+            box_out[0, c] = lo[:, c].min()
+            box_out[1, c] = hi[:, c].max()
+    return start[n_chunks]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -1167,61 +1102,168 @@ def _nb_sky(d, j, sun, sun_rgb, horizon, zenith, disk_cos, disk, tone_lut, tone_
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _k_light(hit, d, t, origin, normal, colour, kind, visible, tex3, sun, sun_rgb, sky_light, leaf_light,
-             bounce, through_k, haze_k, air_lut, horizon, zenith, disk_cos, disk, tone_lut, tone_scale, rgb):
-    """Light, haze and tone map of the hit pixels, sky of the misses: uint8 sRGB rows of ``rgb`` (N, 3)."""
+def _k_shade(hit, d, t, origin, normal, material_id, class_id, instance_id, tri, bary, uv_table, has_uv,
+             mat_table, kind_table, class_kind, tree_ids, crown_lo, crown_rows, crown_base, crown_span, tex2, tex3,
+             sun, visible, sun_rgb, sky_light, leaf_light, bounce, through_k, haze_k, air_lut, horizon, zenith,
+             disk_cos, disk, tone_lut, tone_scale, rgb):
+    """uint8 sRGB rows of ``rgb`` (N, 3): per hit pixel the textured colour (material albedo, per-tree
+    tint, bark / foliage / ground texture, crown self-shading), then sun (``visible``: the shadow
+    test, 0 or 1), sky and bounce light, haze and the tone map; the sky for the misses."""
     lift = np.float32(math.sin(math.radians(2.0)))
     cos_h = np.float32(math.cos(math.radians(2.0)))
     top = np.float32(len(tone_lut) - 1)
-    for j in numba.prange(len(hit)):
-        if not hit[j]:
-            _nb_sky(d, j, sun, sun_rgb, horizon, zenith, disk_cos, disk, tone_lut, tone_scale, rgb)
-            continue
-        k = j
-        n0, n1, n2 = normal[j, 0], normal[j, 1], normal[j, 2]
-        fol = kind[k] == 2
-        if fol:  # leafy facets: the normal jittered by medium-scale 3-D noise (20 cm)
-            x = _nb_point(d, t, origin, j, 0) * np.float32(20.0) + np.float32(5.0)
-            y = _nb_point(d, t, origin, j, 1) * np.float32(20.0) + np.float32(5.0)
-            z = _nb_point(d, t, origin, j, 2) * np.float32(20.0) + np.float32(5.0)
-            _, j1, j2, j3 = _nb_tex3(tex3, x, y, z)
-            n0 = n0 + np.float32(1.1) * (j2 - np.float32(0.5))
-            n1 = n1 + np.float32(1.1) * (j3 - np.float32(0.5))
-            n2 = n2 + np.float32(1.1) * (j1 - np.float32(0.5))
-            norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) + np.float32(1e-9)
-            n0, n1, n2 = n0 / norm, n1 / norm, n2 / norm
-        cs = n0 * sun[0] + n1 * sun[1] + n2 * sun[2]
-        direct = min(max(cs, np.float32(0.0)), np.float32(1.0)) * visible[k]
-        if fol:
-            through = through_k * (np.float32(0.6) + np.float32(0.4) * min(max(-cs, np.float32(0.0)), np.float32(1.0)))
-            direct = max(direct, through)
-        sky_w = np.float32(0.5) + np.float32(0.5) * n2
-        ground_w = np.float32(1.0) - sky_w
-        tr = np.float32(1.0)
-        entry = 0
-        if haze_k != 0.0:
-            tr = np.exp(t[j] * haze_k)
-            dx, dy = d[j, 0], d[j, 1]
-            horiz = max(np.sqrt(dx * dx + dy * dy), np.float32(1e-6))
-            cg = (dx * sun[0] + dy * sun[1]) * (cos_h / horiz) + lift * sun[2] + np.float32(1.0)
-            entry = min(max(int(cg * np.float32(511.5)), 0), 1023)
-        for c in range(3):
-            amb = sky_w * (leaf_light[c] if fol else sky_light[c])
-            rad = colour[k, c] * (direct * sun_rgb[c] + amb + ground_w * bounce[c])
-            if haze_k != 0.0:
-                air = air_lut[entry, c]
-                rad = (rad - air) * tr + air
-            x = min(np.sqrt(max(rad, np.float32(0.0))) * tone_scale, top) + np.float32(0.5)
-            rgb[j, c] = tone_lut[int(x)]
+    n_px = len(hit)
+    n_blocks = (n_px + 1023) // 1024
+    for q in numba.prange(64):  # blocks q, q + 64, ...: each thread gets all parts of the image
+        for blk in range(q, n_blocks, 64):
+            for j in range(blk * 1024, min(n_px, (blk + 1) * 1024)):
+                if not hit[j]:
+                    _nb_sky(d, j, sun, sun_rgb, horizon, zenith, disk_cos, disk, tone_lut, tone_scale, rgb)
+                    continue
+                m = material_id[j]
+                kd = kind_table[m]
+                if kd == 0:
+                    kd = class_kind[class_id[j]]
+                zf = np.float64(t[j] * d[j, 2]) + origin[2]  # float64 height, as Hits.point_w has it
+                px, py, pz = _nb_point(d, t, origin, j, 0), _nb_point(d, t, origin, j, 1), np.float32(zf)
+                r, g, b = mat_table[m, 0], mat_table[m, 1], mat_table[m, 2]
+                if kd == 1 or kd == 2:  # bark, foliage: the per-tree tint (tree_tint)
+                    iid = instance_id[j]
+                    r1 = _nb_hash01(iid & 0xFFFFFFFF, iid >> 32, 1, 0x51A3)
+                    r2 = _nb_hash01(iid & 0xFFFFFFFF, iid >> 32, 2, 0x51A3)
+                    bright = np.float32(0.75) + np.float32(0.5) * r1
+                    shift = np.float32(0.3) * (r2 - np.float32(0.5))
+                    tr, tg, tb = bright * (np.float32(1.0) + shift), bright, bright * (np.float32(1.0) - shift)
+                    if kd == 1:
+                        tr = np.float32(1.0) + np.float32(0.4) * (tr - np.float32(1.0))
+                        tg = np.float32(1.0) + np.float32(0.4) * (tg - np.float32(1.0))
+                        tb = np.float32(1.0) + np.float32(0.4) * (tb - np.float32(1.0))
+                    r, g, b = r * tr, g * tg, b * tb
+                if kd == 1:
+                    u = np.float32(np.nan)
+                    v2 = np.float32(np.nan)
+                    if has_uv:
+                        q = tri[j]
+                        u0, v0 = uv_table[q, 0, 0], uv_table[q, 0, 1]
+                        bu, bv = bary[j, 0], bary[j, 1]
+                        u = u0 + bu * (uv_table[q, 1, 0] - u0) + bv * (uv_table[q, 2, 0] - u0)
+                        v2 = v0 + bu * (uv_table[q, 1, 1] - v0) + bv * (uv_table[q, 2, 1] - v0)
+                    if np.isfinite(u) and np.isfinite(v2):
+                        t0, t1, t2, _ = _nb_tex2(tex2, u * np.float32(256.0), v2 * np.float32(48.0))
+                        f = np.float32(0.55) * t2 + np.float32(0.45) * t0
+                        crack = t1
+                    else:
+                        t0, t1, t2, _ = _nb_tex3(tex3, px * np.float32(40.0), py * np.float32(40.0),
+                                                 pz * np.float32(3.0))
+                        f = np.float32(0.55) * t2 + np.float32(0.45) * t0
+                        crack = t1
+                    f = np.float32(0.35) + np.float32(1.3) * f
+                    if crack < np.float32(0.3):
+                        f *= np.float32(0.6)
+                    r, g, b = r * f, g * f, b * f
+                elif kd == 2:
+                    xa, ya, za = px * np.float32(12.0), py * np.float32(12.0), pz * np.float32(12.0)
+                    xb, yb = px * np.float32(40.0) + np.float32(17.0), py * np.float32(40.0) + np.float32(17.0)
+                    zb = pz * np.float32(40.0) + np.float32(17.0)
+                    a0, a1, _, _ = _nb_tex3(tex3, xa, ya, za)
+                    b0, b1, _, _ = _nb_tex3(tex3, xb, yb, zb)
+                    clumps = np.float32(0.6) * a0 + np.float32(0.4) * b0
+                    f = np.float32(0.45) + np.float32(1.1) * clumps * (
+                        np.float32(0.5) + np.float32(0.5) * a1 + np.float32(0.9) * (b1 - np.float32(0.5)))
+                    f *= np.float32(1.0) - np.float32(0.4) * _nb_smooth(0.4, 0.28, clumps)
+                    tips = np.float32(0.35) * _nb_smooth(0.5, 0.65, clumps)
+                    shade = np.float32(1.0)
+                    iid = instance_id[j]
+                    row = -1
+                    if len(crown_rows):  # dense ids: a direct table
+                        if crown_lo <= iid < crown_lo + len(crown_rows):
+                            row = crown_rows[iid - crown_lo]
+                    elif len(tree_ids):
+                        row = np.searchsorted(tree_ids, iid)
+                        if row >= len(tree_ids) or tree_ids[row] != iid:
+                            row = -1
+                    if row >= 0:
+                        h = np.float32((zf - crown_base[row]) / crown_span[row])
+                        if np.isfinite(h):
+                            h = min(max(h, np.float32(0.0)), np.float32(1.0))
+                        else:
+                            h = np.float32(1.0)
+                        shade = np.float32(0.5) + np.float32(0.5) * np.sqrt(h)
+                    r, g, b = r * f, g * f, b * f
+                    r = (r + tips * r * np.float32(0.5)) * shade
+                    g = (g + tips * g * np.float32(0.2)) * shade
+                    b = (b + tips * b * np.float32(-0.4)) * shade
+                elif kd == 3:
+                    xc, yc = px * np.float32(3.0), py * np.float32(3.0)
+                    xf, yf = px * np.float32(28.0) + np.float32(91.0), py * np.float32(28.0) + np.float32(91.0)
+                    c0, _, c2, c3 = _nb_tex2(tex2, xc, yc)
+                    f0, f1, f2, _ = _nb_tex2(tex2, xf, yf)
+                    patch = (np.float32(0.45) * c0 + np.float32(0.3) * c3 + np.float32(0.25) * c2
+                             + np.float32(0.12) * (f0 - np.float32(0.5)))
+                    moss = _nb_smooth(0.56, 0.64, patch)
+                    dry = (np.float32(1.0) - moss) * (np.float32(0.5) * _nb_smooth(
+                        0.6, 0.72, f2 + np.float32(0.3) * (f1 - np.float32(0.5))))
+                    f = (np.float32(0.5) + np.float32(1.0) * f0) * (np.float32(0.55) + np.float32(0.9) * f1)
+                    r, g, b = _nb_ground(r, moss, dry, f, np.float32(0.62), np.float32(1.6)), \
+                        _nb_ground(g, moss, dry, f, np.float32(1.05), np.float32(1.4)), \
+                        _nb_ground(b, moss, dry, f, np.float32(0.42), np.float32(1.1))
+                col = (min(max(r, np.float32(0.0)), np.float32(1.0)), min(max(g, np.float32(0.0)), np.float32(1.0)),
+                       min(max(b, np.float32(0.0)), np.float32(1.0)))
+                # light
+                n0, n1, n2 = normal[j, 0], normal[j, 1], normal[j, 2]
+                fol = kd == 2
+                if fol:  # leafy facets: the normal jittered by medium-scale 3-D noise (20 cm)
+                    x = px * np.float32(20.0) + np.float32(5.0)
+                    y = py * np.float32(20.0) + np.float32(5.0)
+                    z = pz * np.float32(20.0) + np.float32(5.0)
+                    _, j1, j2, j3 = _nb_tex3(tex3, x, y, z)
+                    n0 = n0 + np.float32(1.1) * (j2 - np.float32(0.5))
+                    n1 = n1 + np.float32(1.1) * (j3 - np.float32(0.5))
+                    n2 = n2 + np.float32(1.1) * (j1 - np.float32(0.5))
+                    norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) + np.float32(1e-9)
+                    n0, n1, n2 = n0 / norm, n1 / norm, n2 / norm
+                cs = n0 * sun[0] + n1 * sun[1] + n2 * sun[2]
+                direct = min(max(cs, np.float32(0.0)), np.float32(1.0)) * visible[j]
+                if fol:
+                    back = min(max(-cs, np.float32(0.0)), np.float32(1.0))
+                    through = through_k * (np.float32(0.6) + np.float32(0.4) * back)
+                    direct = max(direct, through)
+                sky_w = np.float32(0.5) + np.float32(0.5) * n2
+                ground_w = np.float32(1.0) - sky_w
+                tr = np.float32(1.0)
+                entry = 0
+                if haze_k != 0.0:
+                    tr = np.exp(t[j] * haze_k)
+                    dx, dy = d[j, 0], d[j, 1]
+                    horiz = max(np.sqrt(dx * dx + dy * dy), np.float32(1e-6))
+                    cg = (dx * sun[0] + dy * sun[1]) * (cos_h / horiz) + lift * sun[2] + np.float32(1.0)
+                    entry = min(max(int(cg * np.float32(511.5)), 0), 1023)
+                for c in range(3):
+                    amb = sky_w * (leaf_light[c] if fol else sky_light[c])
+                    rad = col[c] * (direct * sun_rgb[c] + amb + ground_w * bounce[c])
+                    if haze_k != 0.0:
+                        air = air_lut[entry, c]
+                        rad = (rad - air) * tr + air
+                    x = min(np.sqrt(max(rad, np.float32(0.0))) * tone_scale, top) + np.float32(0.5)
+                    rgb[j, c] = tone_lut[int(x)]
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _k_labels(t, hit, rays, normals, prim, tri_count, tab_instance, tab_class, tab_material, cos_axis, range_min,
-             normal_out, instance_out, class_out, material_out, tri_out, z_out, range_out, valid_out):
-    """A camera frame's label fields and depth from Open3D's answer, per pixel (see scenes.camera)."""
+def _k_labels(t_raw, reach, rays, normals, prim, tri_count, tab_instance, tab_class, tab_material, cos_axis,
+             range_min, hit_out, t_out, normal_out, instance_out, class_out, material_out, tri_out, z_out, range_out,
+             valid_out):
+    """A camera frame's label fields and depth from Open3D's answer, per pixel (see scenes.camera).
+
+    ``t_raw``: Open3D's float32 ``t_hit``; ``reach``: float64 cast range of each ray. A pixel sees a
+    surface where ``t <= reach`` (compared in float64, as Hits has it) and ``t < inf``; ``t_out`` is
+    its ``t_m`` (inf elsewhere)."""
     zero = np.float32(0.0)
-    for j in numba.prange(len(t)):
-        h = hit[j]
+    inf = np.float32(np.inf)
+    for j in numba.prange(len(t_raw)):
+        tj = t_raw[j]
+        h = np.float64(tj) <= reach[j] and tj < inf
+        hit_out[j] = h
+        t_out[j] = tj if h else inf
         q = prim[j] if h else np.uint32(tri_count)
         tri_out[j] = q
         instance_out[j] = tab_instance[q]
@@ -1236,11 +1278,11 @@ def _k_labels(t, hit, rays, normals, prim, tri_count, tab_instance, tab_class, t
             for c in range(3):
                 v = normals[j, c]
                 normal_out[j, c] = np.float32(math.copysign(0.0, v)) if math.isfinite(v) else np.float32(np.nan)
-        z = t[j] * cos_axis[j]
+        z = t_out[j] * cos_axis[j]
         v = h and (range_min <= zero or z >= range_min)
         valid_out[j] = v
         z_out[j] = z if v else zero
-        range_out[j] = t[j] if v else zero
+        range_out[j] = tj if v else zero
 
 
 @functools.lru_cache(maxsize=None)
@@ -1302,7 +1344,7 @@ def _kind_tables(material_names: tuple, class_names: tuple) -> tuple[np.ndarray,
 
 @functools.lru_cache(maxsize=64)
 def _light_terms(lighting: Lighting):
-    """The per-frame constants of :func:`_k_light` for this lighting (cached: a frame's lighting repeats)."""
+    """The per-frame constants of :func:`_k_shade` for this lighting (cached: a frame's lighting repeats)."""
     s = lighting.sun
     sun_rgb, horizon, zenith, day = _sky_terms(lighting)
     sky_light = (_SKY_IRRADIANCE * np.float32(day)).astype(np.float32)
@@ -1340,31 +1382,27 @@ def _render_rgb_kernels(scene, hits, hit, dirs_w, t_m, lighting, origin_w):
     tree_ids, crown_lo, crown_rows, crown_base, crown_span = _crown_sorted(getattr(scene, "tree_table", None))
     (s32, sun_rgb, sky_light, leaf_light, bounce, through_k, haze_k, air, horizon, zenith, disk_cos, disk,
      tone_scale) = _light_terms(lighting)
-    m = n
-    colour = np.empty((m, 3), np.float32)
-    kind = np.empty(m, np.int8)
-    facing = np.empty(m, np.bool_)
     origin = np.asarray(origin_w, np.float64)
-    _k_surface(hit, d, t, origin, normal,
-               np.ascontiguousarray(hits.material_id, np.int32), np.ascontiguousarray(hits.class_id, np.int32),
-               np.ascontiguousarray(hits.instance_id, np.int64), tri, bary, uv_table, has_uv, mat_table,
-               kind_table, class_kind, tree_ids, np.int64(crown_lo), crown_rows, crown_base, crown_span, _texture2(),
-               _texture3_zyx(), s32,
-               colour, kind, facing)
-    visible = np.zeros(m, np.float32)
-    if lighting.sun[2] > -0.02 and m:
-        li = np.flatnonzero(facing)
-        if len(li):
-            size_m = float(np.abs(np.asarray(scene.bounds_m, dtype=float)).max())
-            offset = np.asarray(getattr(scene, "raw_offset_m", np.zeros(3)), np.float32)
-            seg = np.empty((len(li), 6), np.float32)
-            reach = np.empty(len(li), np.float32)
-            _k_segments(li, d, t, origin, normal, s32, offset, np.float32(2e-3 + 4e-6 * size_m),
+    visible = np.zeros(n, np.float32)
+    if lighting.sun[2] > -0.02:
+        size_m = float(np.abs(np.asarray(scene.bounds_m, dtype=float)).max())
+        offset = np.asarray(getattr(scene, "raw_offset_m", np.zeros(3)), np.float32)
+        seg = np.empty((n, 6), np.float32)
+        reach = np.empty(n, np.float32)
+        li = np.empty(n, np.int32)
+        box = np.zeros((2, 3))
+        m = _k_segments(hit, d, t, origin, normal, s32, offset, np.float32(2e-3 + 4e-6 * size_m),
                         np.float32(scene.bounds_m[5]), np.float32(1.0 / max(float(lighting.sun[2]), 1e-3)),
-                        np.float32(lighting.shadow_max_m), seg, reach)
-            occluded = np.asarray(scene.cast_any_segments(seg, reach_m=float(reach.max()), raw_frame=True), dtype=bool)
-            visible[li[~occluded]] = 1.0
+                        np.float32(lighting.shadow_max_m), seg, reach, li, box)
+        if m:
+            occluded = np.asarray(scene.cast_any_segments(seg[:m], reach_m=float(reach[:m].max()), raw_frame=True,
+                                                          starts_box=(box[0], box[1])), dtype=bool)
+            visible[li[:m][~occluded]] = 1.0
     rgb = np.empty((n, 3), np.uint8)
-    _k_light(hit, d, t, origin, normal, colour, kind, visible, _texture3_zyx(), s32, sun_rgb, sky_light,
-             leaf_light, bounce, through_k, haze_k, air, horizon, zenith, disk_cos, disk, _tone_lut(), tone_scale, rgb)
+    _k_shade(hit, d, t, origin, normal,
+             np.ascontiguousarray(hits.material_id, np.int32), np.ascontiguousarray(hits.class_id, np.int32),
+             np.ascontiguousarray(hits.instance_id, np.int64), tri, bary, uv_table, has_uv, mat_table,
+             kind_table, class_kind, tree_ids, np.int64(crown_lo), crown_rows, crown_base, crown_span, _texture2(),
+             _texture3_zyx(), s32, visible, sun_rgb, sky_light, leaf_light, bounce, through_k, haze_k, air, horizon,
+             zenith, disk_cos, disk, _tone_lut(), tone_scale, rgb)
     return rgb

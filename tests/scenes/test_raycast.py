@@ -344,3 +344,37 @@ def test_small_casts_with_a_range_match_the_reference_and_the_direct_cast(monkey
     # equal values; a miss's 0 may carry the sign of the far triangle's normal in the direct cast
     np.testing.assert_array_equal(small.normal_w, direct.normal_w)
     np.testing.assert_array_equal(small.point_w, direct.point_w)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_bbox_kernel_equals_column_reductions(dtype):
+    from scenes.raycast import _bbox
+
+    rng = np.random.default_rng(7)
+    pts = rng.normal(0.0, 1e3, (5000, 6)).astype(dtype)
+    lo, hi = _bbox(pts)
+    assert lo.dtype == hi.dtype == np.float64
+    assert lo.tolist() == pts[:, :3].min(axis=0).tolist() and hi.tolist() == pts[:, :3].max(axis=0).tolist()
+    for row in (0, 17):  # a NaN in a column (first row or later) makes that column's bounds NaN
+        bad = pts.copy()
+        bad[row, 1] = np.nan
+        lo, hi = _bbox(bad)
+        assert np.isnan(lo[1]) and np.isnan(hi[1])
+        assert lo[[0, 2]].tolist() == pts[:, [0, 2]].min(axis=0).tolist()
+        assert hi[[0, 2]].tolist() == pts[:, [0, 2]].max(axis=0).tolist()
+    strided = pts[:, 3:]  # not C-contiguous: the column reductions
+    assert _bbox(strided)[0].tolist() == strided.min(axis=0).tolist()
+
+
+def test_length_arrays_are_checked_in_one_pass_and_by_numpy_alike():
+    from scenes.raycast import _as_lengths
+
+    good = np.linspace(0.0, 5.0, 1000)
+    assert _as_lengths("r", good, 1000).tolist() == good.tolist()
+    assert _as_lengths("r", np.r_[good, np.inf][1:], 1000)[-1] == np.inf
+    for bad, word in ((-1.0, "-1.0"), (np.nan, "nan")):
+        for arr in (np.r_[good[:-1], bad], np.repeat(np.r_[good[:-1], bad], 2)[::2]):  # contiguous, strided
+            with pytest.raises(InputError, match=rf"r must be >= 0, got {word}"):
+                _as_lengths("r", arr, 1000)
+    with pytest.raises(InputError, match=r"r must be >= 0, got inf"):
+        _as_lengths("r", np.r_[good[:-1], np.inf], 1000, allow_inf=False)
