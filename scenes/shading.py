@@ -959,6 +959,23 @@ def _nb_hash01(ix, iy, iz, seed):
     return np.float32(h) * np.float32(1.0 / 4294967296.0)
 
 
+# Texel reads are scalar (no per-texel array views): a few percent faster in the shading kernel.
+@numba.njit(cache=True, nogil=True, inline="always")
+def _nb_lerp2(tex, y0, y1, x0, x1, c, gx, fx, gy, fy):
+    """Channel c of the bilinear blend of texels (y0|y1, x0|x1) with weights (gy|fy, gx|fx)."""
+    return (tex[y0, x0, c] * gx + tex[y0, x1, c] * fx) * gy + (tex[y1, x0, c] * gx + tex[y1, x1, c] * fx) * fy
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _nb_lerp3(tex, z0, z1, y0, y1, x0, x1, c, gx, fx, gy, fy, gz, fz):
+    """Channel c of the trilinear blend of texels (z0|z1, y0|y1, x0|x1), in :func:`_nb_lerp2`'s order."""
+    near = (tex[z0, y0, x0, c] * gx + tex[z0, y0, x1, c] * fx) * gy + (
+        tex[z0, y1, x0, c] * gx + tex[z0, y1, x1, c] * fx) * fy
+    far = (tex[z1, y0, x0, c] * gx + tex[z1, y0, x1, c] * fx) * gy + (
+        tex[z1, y1, x0, c] * gx + tex[z1, y1, x1, c] * fx) * fy
+    return near * gz + far * fz
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _nb_tex2(tex, x, y):
     """Bilinear sample (4 channels) of the periodic (256, 256, 4) texture [row y, column x].
@@ -970,11 +987,8 @@ def _nb_tex2(tex, x, y):
     gx, gy = np.float32(1.0) - fx, np.float32(1.0) - fy
     x0, y0 = int(x0f) & 255, int(y0f) & 255
     x1, y1 = (x0 + 1) & 255, (y0 + 1) & 255
-    a, b, c, d = tex[y0, x0], tex[y0, x1], tex[y1, x0], tex[y1, x1]
-    return ((a[0] * gx + b[0] * fx) * gy + (c[0] * gx + d[0] * fx) * fy,
-            (a[1] * gx + b[1] * fx) * gy + (c[1] * gx + d[1] * fx) * fy,
-            (a[2] * gx + b[2] * fx) * gy + (c[2] * gx + d[2] * fx) * fy,
-            (a[3] * gx + b[3] * fx) * gy + (c[3] * gx + d[3] * fx) * fy)
+    return (_nb_lerp2(tex, y0, y1, x0, x1, 0, gx, fx, gy, fy), _nb_lerp2(tex, y0, y1, x0, x1, 1, gx, fx, gy, fy),
+            _nb_lerp2(tex, y0, y1, x0, x1, 2, gx, fx, gy, fy), _nb_lerp2(tex, y0, y1, x0, x1, 3, gx, fx, gy, fy))
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -986,17 +1000,10 @@ def _nb_tex3(tex, x, y, z):
     x0, y0, z0 = int(x0f) & 63, int(y0f) & 63, int(z0f) & 63
     x1, y1, z1 = (x0 + 1) & 63, (y0 + 1) & 63, (z0 + 1) & 63
     gx, gy, gz = np.float32(1.0) - fx, np.float32(1.0) - fy, np.float32(1.0) - fz
-    a, b, c, d = tex[z0, y0, x0], tex[z0, y0, x1], tex[z0, y1, x0], tex[z0, y1, x1]
-    e, f, g, h = tex[z1, y0, x0], tex[z1, y0, x1], tex[z1, y1, x0], tex[z1, y1, x1]
-    out0 = ((a[0] * gx + b[0] * fx) * gy + (c[0] * gx + d[0] * fx) * fy) * gz + (
-        (e[0] * gx + f[0] * fx) * gy + (g[0] * gx + h[0] * fx) * fy) * fz
-    out1 = ((a[1] * gx + b[1] * fx) * gy + (c[1] * gx + d[1] * fx) * fy) * gz + (
-        (e[1] * gx + f[1] * fx) * gy + (g[1] * gx + h[1] * fx) * fy) * fz
-    out2 = ((a[2] * gx + b[2] * fx) * gy + (c[2] * gx + d[2] * fx) * fy) * gz + (
-        (e[2] * gx + f[2] * fx) * gy + (g[2] * gx + h[2] * fx) * fy) * fz
-    out3 = ((a[3] * gx + b[3] * fx) * gy + (c[3] * gx + d[3] * fx) * fy) * gz + (
-        (e[3] * gx + f[3] * fx) * gy + (g[3] * gx + h[3] * fx) * fy) * fz
-    return out0, out1, out2, out3
+    return (_nb_lerp3(tex, z0, z1, y0, y1, x0, x1, 0, gx, fx, gy, fy, gz, fz),
+            _nb_lerp3(tex, z0, z1, y0, y1, x0, x1, 1, gx, fx, gy, fy, gz, fz),
+            _nb_lerp3(tex, z0, z1, y0, y1, x0, x1, 2, gx, fx, gy, fy, gz, fz),
+            _nb_lerp3(tex, z0, z1, y0, y1, x0, x1, 3, gx, fx, gy, fy, gz, fz))
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
