@@ -29,10 +29,11 @@ Realism, each off-able (noise 0, dropout 0, divergence 0, min intensity 0 -> one
   full-waveform simulators such as HELIOS++ (Winiwarter et al., Remote Sens. Environ. 269, 2022).
 - Intensity of an echo = sum over its sub-rays of ``energy * reflectance * |cos incidence| *
   min(1, (intensity_reference_range_m / r) ** 2)``, the incidence being that of the beam axis on the
-  triangle a sub-ray hit (within the footprint the directions differ by half the divergence, a
-  change of |cos| below 2e-3 for 3 mrad, so the axis stands for all): a Lambertian target (the LIDAR equation for an
-  extended target, received power ~ rho cos(theta) / r^2; Jelalian, "Laser Radar Systems", 1992),
-  normalised so a white (rho = 1) surface at normal incidence within the reference range returns 1.
+  triangle a sub-ray hit (within the footprint the directions differ by at most half the divergence,
+  which changes |cos| by under 2e-3 for 3 mrad, so the axis stands for all): a Lambertian target
+  (the LIDAR equation for an extended target, received power ~ rho cos(theta) / r^2; Jelalian,
+  "Laser Radar Systems", 1992), normalised so a white (rho = 1) surface at normal incidence within
+  the reference range returns 1.
 - Loss of weak returns: echoes with intensity below ``min_return_intensity`` are not detected. The
   presets derive it from the datasheet's "range R at reflectivity rho": ``rho (r_ref / R) ** 2``.
 - Returns: ``first``, ``last``, ``strongest`` or ``all`` (up to ``max_returns``, nearest first).
@@ -832,13 +833,12 @@ def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, 
     pulse could pass detection; the 1e-4 margin covers the roundings.
     """
     n_sub = len(sub_energy)
-    t_m = t_raw
-    out_ray = np.empty(len(t_m), np.int64)
-    out_beam = np.empty(len(t_m), np.int64)
-    out_range = np.empty(len(t_m), np.float32)
-    out_energy = np.empty(len(t_m), np.float32)
-    out_rank = np.empty(len(t_m), np.int64)
-    out_count = np.empty(len(t_m), np.int64)
+    out_ray = np.empty(len(t_raw), np.int64)
+    out_beam = np.empty(len(t_raw), np.int64)
+    out_range = np.empty(len(t_raw), np.float32)
+    out_energy = np.empty(len(t_raw), np.float32)
+    out_rank = np.empty(len(t_raw), np.int64)
+    out_count = np.empty(len(t_raw), np.int64)
     tv = np.empty(n_sub, np.float32)  # range of each sub-ray, inf where no valid hit
     ev = np.empty(n_sub, np.float32)  # received energy of each sub-ray
     wv = np.empty(n_sub, np.float32)  # range x energy
@@ -854,7 +854,7 @@ def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, 
     n_out = 0
     for b in range(n_beams):
         for s in range(n_sub):  # a pulse into open sky returns nothing: skip it at once
-            r = t_m[s * n_beams + b]
+            r = t_raw[s * n_beams + b]
             if r >= range_min and r <= range_max and r < inf:
                 break
         else:
@@ -865,7 +865,7 @@ def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, 
         total = 0.0
         for s in range(n_sub):
             i = s * n_beams + b
-            r = t_m[i]
+            r = t_raw[i]
             if not (r >= range_min and r <= range_max and r < inf):  # no valid hit: no range, no energy
                 tv[s] = inf
                 ev[s] = zero_f

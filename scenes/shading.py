@@ -933,10 +933,12 @@ def _planar(a) -> np.ndarray:
 # does not depend on the thread count; ``_k_shade`` deals out blocks of 1,024 pixels in stripes, so
 # each thread gets some sky, crowns and ground (in halves, the ground half finished first and its
 # thread idled: a quarter of the kernel's time on two cores). :func:`_render_rgb_numpy` is the
-# array-at-a-time reference they are tested against (tests/scenes/test_shading_kernels.py). Differences from it: texture lookups are exact bilinear
-# (trilinear) interpolation in the baked arrays, where cv2.remap rounds the interpolation weights to
-# 1/32 texel and the reference adds the 3-D atlas offsets in float32. On the README scene 27 of
-# 921,600 colour values differ, each by one 8-bit step; depth, normals and ids are the same bytes.
+# array-at-a-time reference they are tested against (tests/scenes/test_shading_kernels.py).
+# Differences from it: texture lookups are exact bilinear (trilinear) interpolation in the baked
+# arrays, where cv2.remap rounds the interpolation weights to 1/32 texel and the reference adds the
+# 3-D atlas offsets in float32. On the README scene 27 of 921,600 colour values differed, each by one
+# 8-bit step, before the lookups dropped the coordinate wrap (which moves 3 of the benchmark frame's
+# 921,600 values by one step); depth, normals and ids are the same bytes.
 
 from uasim._numba import numba  # noqa: E402
 
