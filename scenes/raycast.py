@@ -1000,9 +1000,22 @@ def unit_rays(directions: np.ndarray, rotation: np.ndarray, origin: np.ndarray) 
     directions are read as they are (the products run in float64 all the same)."""
     out = np.empty((len(directions), 6), np.float32)
     d = directions if getattr(directions, "dtype", None) == np.float32 else np.asarray(directions, np.float64)
-    _rays_kernel(np.ascontiguousarray(d), np.ascontiguousarray(rotation, np.float64),
+    kernel = _rays_kernel_parallel if len(d) >= PARALLEL_RAYS else _rays_kernel
+    kernel(np.ascontiguousarray(d), np.ascontiguousarray(rotation, np.float64),
                  np.ascontiguousarray(origin, np.float64), out)
     return out
+
+
+PARALLEL_RAYS = 100_000  # from this many rays (a camera frame, a VLP-16 scan) unit_rays uses both cores
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _rays_kernel_parallel(dirs, rot, origin, out):  # pragma: no cover - compiled
+    """:func:`_rays_kernel` over blocks of 8,192 rays in parallel (the same bytes)."""
+    n = len(dirs)
+    for q in numba.prange((n + 8191) // 8192):
+        lo = q * 8192
+        _rays_kernel(dirs[lo:min(n, lo + 8192)], rot, origin, out[lo:min(n, lo + 8192)])
 
 
 @numba.njit(cache=True, nogil=True)

@@ -4,13 +4,22 @@ Parallel kernels use numba's OpenMP threading layer. Left to choose, numba first
 and, when the installed TBB is too old, prints a warning in every process before falling back to
 OpenMP; naming the layer skips the probe and the warning. A user's own ``NUMBA_THREADING_LAYER``
 setting wins.
+
+OpenMP threads wait passively (``OMP_WAIT_POLICY=PASSIVE``, unless the user set it): by default
+GNU OpenMP keeps its workers spinning for a while after each parallel kernel, and on a small
+machine they then take the cores from the Open3D (TBB) cast that follows. Measured on two cores:
+a VLP-16 scan whose ray builder runs in parallel went from 0.82 to 0.87 of the raw cast's speed,
+and a camera frame from 0.72 to 0.74. libgomp reads the variable when it loads, which is at the
+first parallel kernel, after this module.
 """
 
 from __future__ import annotations
 
 import os
 
-import numba
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba  # noqa: E402
 
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "omp"

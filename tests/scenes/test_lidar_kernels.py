@@ -55,6 +55,17 @@ def test_unit_rays_equal_rays_from_pose():
         assert unit_rays(d32, rot, origin).tobytes() == rays_from_pose(homogeneous(d32), rot, origin).tobytes()
 
 
+def test_unit_rays_in_parallel_blocks_give_the_same_bytes():
+    from scenes.raycast import PARALLEL_RAYS
+
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(PARALLEL_RAYS + 8191 * 3 + 5, 3))  # several blocks and a ragged last one
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    rot, origin = rotation_from_ypr(0.3, -0.2, 1.1), np.array([12.5, -3.0, 700.0])
+    for dirs in (d, d.astype(np.float32)):
+        assert unit_rays(dirs, rot, origin).tobytes() == rays_from_pose(homogeneous(dirs), rot, origin).tobytes()
+
+
 def _random_hits(rng, n_beams, n_sub, range_max_m, n_tri=50):
     """A Hits as Scene.cast to ``range_max_m`` builds it, from a random Open3D-like answer: clustered
     ranges (echo splits, ties, misses, some beyond the range), random triangles, normals and unit

@@ -378,3 +378,17 @@ def test_length_arrays_are_checked_in_one_pass_and_by_numpy_alike():
                 _as_lengths("r", arr, 1000)
     with pytest.raises(InputError, match=r"r must be >= 0, got inf"):
         _as_lengths("r", np.r_[good[:-1], np.inf], 1000, allow_inf=False)
+
+
+def test_openmp_threads_wait_passively_unless_the_user_says_otherwise():
+    import os
+    import subprocess
+    import sys
+
+    code = "import os, uasim._numba; print(os.environ['OMP_WAIT_POLICY'])"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "PASSIVE"
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "ACTIVE"}, capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.strip() == "ACTIVE"
