@@ -399,44 +399,64 @@ def primary_rays(scene, config: CameraConfig, world_from_camera: np.ndarray) -> 
     return scene.raw_rays(origin_w, rotate_rows(rays_c, rot))
 
 
-def _labels_and_depth(hits, cos_axis: np.ndarray, range_min_m: float):
+def _labels_and_depth(hits, cos_axis: np.ndarray, range_min_m: float, shadow=None):
     """Planar depth, ray range and valid mask of a frame, and its label fields, in one pass over the pixels.
 
     Fills the fields :class:`~scenes.raycast.Hits` would compute from Open3D's answer when first read
-    (``t_m``, ``hit``, ``normal_w``, ``instance_id``, ``class_id``, ``material_id`` and the triangle
-    index), with the same values, so the frame and the shading read them without more passes. None
+    (``t_m``, ``hit``, ``normal_w``, ``instance_id``, ``class_id``), with the same values, so the frame
+    and the shading read them without more passes (the shading takes materials and UVs through the
+    triangle ids itself). None
     where ``hits`` does not come straight from a cast to a per-pixel range (then the caller computes
     the depth itself).
+
+    ``shadow``: ``(scene, lighting, origin_w)`` of an RGB frame in full shading; the same pass then
+    builds its shadow segments, which :func:`scenes.shading.render_rgb` takes from ``hits``.
     """
     from scenes.raycast import _LAZY, _RawCast
 
     raw = getattr(hits, "_raw", None)
-    computed = [k for k in ("t_m", "hit", "normal_w", "instance_id", "class_id", "material_id")
+    computed = [k for k in ("t_m", "hit", "normal_w", "instance_id", "class_id")
                 if hits.__dict__.get(k, _LAZY) is not _LAZY]
-    if (not isinstance(raw, _RawCast) or np.ndim(raw.range_max) != 1 or computed
-            or hits.__dict__.get("_tri_index") is not None):
+    if not isinstance(raw, _RawCast) or np.ndim(raw.range_max) != 1 or computed:
         return None
     n = len(raw.t)
     tables = raw.tables
     normal = np.empty((n, 3), np.float32)
     instance = np.empty(n, tables.instance.dtype)
     class_id = np.empty(n, tables.class_id.dtype)
-    material = np.empty(n, tables.material_id.dtype)
-    tri = np.empty(n, np.uint32)
     z = np.empty(n, np.float32)
     range_m = np.empty(n, np.float32)
     valid = np.empty(n, np.bool_)
     hit = np.empty(n, np.bool_)
     t_m = np.empty(n, np.float32)
-    from scenes.shading import _k_labels
+    from scenes import shading
 
-    _k_labels(np.ascontiguousarray(raw.t, np.float32), np.ascontiguousarray(raw.range_max, np.float64), raw.rays,
-              np.ascontiguousarray(raw.normals, np.float32), np.ascontiguousarray(raw.primitive_ids, np.uint32),
-              np.uint32(tables.triangle_count), tables.instance, tables.class_id, tables.material_id, cos_axis,
-              np.float32(range_min_m), hit, t_m, normal, instance, class_id, material, tri, z, range_m, valid)
+    params = shading._segment_params(shadow[0], shadow[1]) if shadow is not None else None
+    if params is not None:
+        n_chunks = -(-n // shading._SEGMENT_CHUNK)
+        seg, seg_reach, seg_pixel = np.empty((n, 6), np.float32), np.empty(n, np.float32), np.empty(n, np.int32)
+        seg_count = np.zeros(n_chunks, np.int64)
+        seg_lo, seg_hi = np.empty((n_chunks, 3), np.float32), np.empty((n_chunks, 3), np.float32)
+        origin, seg_inputs = np.asarray(shadow[2], np.float64), params
+    else:  # no shadow rays: empty outputs the kernel does not touch
+        seg, seg_reach, seg_pixel = np.empty((0, 6), np.float32), np.empty(0, np.float32), np.empty(0, np.int32)
+        seg_count, seg_lo, seg_hi = np.zeros(0, np.int64), np.empty((0, 3), np.float32), np.empty((0, 3), np.float32)
+        origin = np.zeros(3)
+        seg_inputs = (np.zeros(3, np.float32), np.zeros(3, np.float32), np.float32(0), np.float32(0), np.float32(0),
+                      np.float32(0))
+    shading._k_labels(
+        np.ascontiguousarray(raw.t, np.float32), np.ascontiguousarray(raw.range_max, np.float64), raw.rays,
+        np.ascontiguousarray(raw.normals, np.float32), np.ascontiguousarray(raw.primitive_ids, np.uint32),
+        np.uint32(tables.triangle_count), tables.instance, tables.class_id, cos_axis,
+        np.float32(range_min_m), hit, t_m, normal, instance, class_id, z, range_m, valid,
+        params is not None, origin, *seg_inputs, seg, seg_reach, seg_pixel, seg_count, seg_lo, seg_hi)
     raw.hit = hit
-    hits.__dict__.update(t_m=t_m, hit=hit, normal_w=normal, instance_id=instance, class_id=class_id,
-                         material_id=material, _tri_index=tri)
+    hits.__dict__.update(t_m=t_m, hit=hit, normal_w=normal, instance_id=instance, class_id=class_id)
+    if params is not None:
+        box = np.zeros((2, 3))
+        seg, seg_reach, seg_pixel = shading._k_compact_segments(seg, seg_reach, seg_pixel, seg_count, seg_lo, seg_hi,
+                                                                box)
+        hits.__dict__["_sun_segments"] = (shading._params_key(params), seg, seg_reach, seg_pixel, box, len(seg))
     return z, range_m, valid
 
 
@@ -461,7 +481,9 @@ def render_frame(scene, config: CameraConfig, world_from_body: np.ndarray, rng: 
         # Surfaces beyond range_max_m in planar depth are not seen: each ray reaches z = range_max_m.
         hits = scene.cast_unit_rays(rays, range_max_m=reach_m, origins_w=origin_w, raw_frame=True)
         a = config.depth_noise_a_per_m
-        fused = _labels_and_depth(hits, cos_axis, config.range_min_m) if a == 0.0 else None
+        lighting = shading.lighting_from_config(config) if config.type == "camera" else None
+        shadow = (scene, lighting, origin_w) if lighting is not None and lighting.mode == "full" else None
+        fused = _labels_and_depth(hits, cos_axis, config.range_min_m, shadow) if a == 0.0 else None
         t_m = hits.t_m  # float32, inf where nothing is hit
         hit = np.asarray(hits.hit, dtype=bool)
         if fused is not None:
@@ -484,8 +506,7 @@ def render_frame(scene, config: CameraConfig, world_from_body: np.ndarray, rng: 
 
         rgb = None
         if config.type == "camera":
-            rgb = shading.render_rgb(scene, hits, hit, rays[:, 3:], t_m, shading.lighting_from_config(config),
-                                     origin_w=origin_w)
+            rgb = shading.render_rgb(scene, hits, hit, rays[:, 3:], t_m, lighting, origin_w=origin_w)
             rgb = rgb.reshape(h, w, 3)
 
     return Frame(

@@ -1121,7 +1121,7 @@ def _nb_sky(d, j, sun, sun_rgb, horizon, zenith, disk_cos, disk, tone_lut, tone_
 # fastmath 'contract' lets LLVM fuse multiply-adds (FMA): 12% faster, and the colours move by at
 # most one 8-bit step (38 of the benchmark frame's 921,600 values); no other fast-math assumption.
 @numba.njit(cache=True, nogil=True, parallel=True, fastmath={"contract"})
-def _k_shade(hit, d, t, origin, normal, material_id, class_id, instance_id, tri, bary, uv_table, has_uv,
+def _k_shade(hit, d, t, origin, normal, prim, tab_material, class_id, instance_id, bary, uv_table, has_uv,
              mat_table, kind_table, class_kind, tree_ids, crown_lo, crown_rows, crown_base, crown_span, crown_tint,
              tex2, tex3, sun, visible, sun_rgb, sky_light, leaf_light, bounce, through_k, haze_k, air_lut, horizon, zenith,
              disk_cos, disk, tone_lut, tone_scale, rgb):
@@ -1139,7 +1139,8 @@ def _k_shade(hit, d, t, origin, normal, material_id, class_id, instance_id, tri,
                 if not hit[j]:
                     _nb_sky(d, j, sun, sun_rgb, horizon, zenith, disk_cos, disk, tone_lut, tone_scale, rgb)
                     continue
-                m = material_id[j]
+                tri_j = prim[j]  # a hit pixel's triangle: its row in the label tables
+                m = tab_material[tri_j]
                 kd = kind_table[m]
                 if kd == 0:
                     kd = class_kind[class_id[j]]
@@ -1173,11 +1174,10 @@ def _k_shade(hit, d, t, origin, normal, material_id, class_id, instance_id, tri,
                     u = np.float32(np.nan)
                     v2 = np.float32(np.nan)
                     if has_uv:
-                        q = tri[j]
-                        u0, v0 = uv_table[q, 0, 0], uv_table[q, 0, 1]
+                        u0, v0 = uv_table[tri_j, 0, 0], uv_table[tri_j, 0, 1]
                         bu, bv = bary[j, 0], bary[j, 1]
-                        u = u0 + bu * (uv_table[q, 1, 0] - u0) + bv * (uv_table[q, 2, 0] - u0)
-                        v2 = v0 + bu * (uv_table[q, 1, 1] - v0) + bv * (uv_table[q, 2, 1] - v0)
+                        u = u0 + bu * (uv_table[tri_j, 1, 0] - u0) + bv * (uv_table[tri_j, 2, 0] - u0)
+                        v2 = v0 + bu * (uv_table[tri_j, 1, 1] - v0) + bv * (uv_table[tri_j, 2, 1] - v0)
                     if np.isfinite(u) and np.isfinite(v2):
                         t0, t1, t2, _ = _nb_tex2(tex2, u * np.float32(256.0), v2 * np.float32(48.0))
                         f = np.float32(0.55) * t2 + np.float32(0.45) * t0
@@ -1270,40 +1270,119 @@ def _k_shade(hit, d, t, origin, normal, material_id, class_id, instance_id, tri,
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _k_labels(t_raw, reach, rays, normals, prim, tri_count, tab_instance, tab_class, tab_material, cos_axis,
-             range_min, hit_out, t_out, normal_out, instance_out, class_out, material_out, tri_out, z_out, range_out,
-             valid_out):
+def _k_labels(t_raw, reach, rays, normals, prim, tri_count, tab_instance, tab_class, cos_axis,
+             range_min, hit_out, t_out, normal_out, instance_out, class_out, z_out, range_out,
+             valid_out, shadow, origin, sun, offset, eps, top_m, inv_sz, shadow_max_m, seg, seg_reach, seg_pixel,
+             seg_count, seg_lo, seg_hi):
     """A camera frame's label fields and depth from Open3D's answer, per pixel (see scenes.camera).
 
     ``t_raw``: Open3D's float32 ``t_hit``; ``reach``: float64 cast range of each ray. A pixel sees a
     surface where ``t <= reach`` (compared in float64, as Hits has it) and ``t < inf``; ``t_out`` is
-    its ``t_m`` (inf elsewhere)."""
+    its ``t_m`` (inf elsewhere).
+
+    With ``shadow``, the same pass writes the shadow segments of :func:`_k_segments` (same values):
+    chunk q of ``_SEGMENT_CHUNK`` pixels puts its ``seg_count[q]`` segments, reaches and pixels in
+    its own rows from ``q * _SEGMENT_CHUNK`` on, and the corners of their starts in ``seg_lo[q]``,
+    ``seg_hi[q]``; :func:`_k_compact_segments` then closes the gaps."""
     zero = np.float32(0.0)
     inf = np.float32(np.inf)
-    for j in numba.prange(len(t_raw)):
-        tj = t_raw[j]
-        h = np.float64(tj) <= reach[j] and tj < inf
-        hit_out[j] = h
-        t_out[j] = tj if h else inf
-        q = prim[j] if h else np.uint32(tri_count)
-        tri_out[j] = q
-        instance_out[j] = tab_instance[q]
-        class_out[j] = tab_class[q]
-        material_out[j] = tab_material[q]
-        if h:  # the geometric normal turned to face the ray (toward its origin)
-            dot = normals[j, 0] * rays[j, 3] + normals[j, 1] * rays[j, 4] + normals[j, 2] * rays[j, 5]
-            sign = np.float32(-1.0) if dot > 0 else np.float32(1.0)
-            for c in range(3):
-                normal_out[j, c] = normals[j, c] * sign
-        else:  # normal * 0, as Hits.normal_w has it: a signed zero (NaN stays NaN)
-            for c in range(3):
-                v = normals[j, c]
-                normal_out[j, c] = np.float32(math.copysign(0.0, v)) if math.isfinite(v) else np.float32(np.nan)
-        z = t_out[j] * cos_axis[j]
-        v = h and (range_min <= zero or z >= range_min)
-        valid_out[j] = v
-        z_out[j] = z if v else zero
-        range_out[j] = tj if v else zero
+    n = len(t_raw)
+    for q in numba.prange((n + _SEGMENT_CHUNK - 1) // _SEGMENT_CHUNK):
+        m = q * _SEGMENT_CHUNK
+        lo0, lo1, lo2 = inf, inf, inf
+        hi0, hi1, hi2 = -inf, -inf, -inf
+        for j in range(q * _SEGMENT_CHUNK, min(n, (q + 1) * _SEGMENT_CHUNK)):
+            tj = t_raw[j]
+            h = np.float64(tj) <= reach[j] and tj < inf
+            hit_out[j] = h
+            t_out[j] = tj if h else inf
+            k = prim[j] if h else np.uint32(tri_count)
+            instance_out[j] = tab_instance[k]
+            class_out[j] = tab_class[k]
+            if h:  # the geometric normal turned to face the ray (toward its origin)
+                dot = normals[j, 0] * rays[j, 3] + normals[j, 1] * rays[j, 4] + normals[j, 2] * rays[j, 5]
+                sign = np.float32(-1.0) if dot > 0 else np.float32(1.0)
+                n0, n1, n2 = normals[j, 0] * sign, normals[j, 1] * sign, normals[j, 2] * sign
+                normal_out[j, 0], normal_out[j, 1], normal_out[j, 2] = n0, n1, n2
+                if shadow and n0 * sun[0] + n1 * sun[1] + n2 * sun[2] > zero:  # faces the sun: a shadow ray
+                    tm = t_out[j]
+                    px = np.float32(np.float64(tm * rays[j, 3]) + origin[0])  # as _nb_point forms it
+                    py = np.float32(np.float64(tm * rays[j, 4]) + origin[1])
+                    pz = np.float32(np.float64(tm * rays[j, 5]) + origin[2])
+                    r = (top_m - pz) * inv_sz + np.float32(1.0)
+                    r = min(max(r, zero), shadow_max_m)
+                    sx = n0 * eps + px - offset[0]
+                    sy = n1 * eps + py - offset[1]
+                    sz = n2 * eps + pz - offset[2]
+                    seg[m, 0], seg[m, 1], seg[m, 2] = sx, sy, sz
+                    seg[m, 3], seg[m, 4], seg[m, 5] = r * sun[0], r * sun[1], r * sun[2]
+                    seg_reach[m] = r
+                    seg_pixel[m] = j
+                    lo0, lo1, lo2 = min(lo0, sx), min(lo1, sy), min(lo2, sz)
+                    hi0, hi1, hi2 = max(hi0, sx), max(hi1, sy), max(hi2, sz)
+                    m += 1
+            else:  # normal * 0, as Hits.normal_w has it: a signed zero (NaN stays NaN)
+                for c in range(3):
+                    v = normals[j, c]
+                    normal_out[j, c] = np.float32(math.copysign(0.0, v)) if math.isfinite(v) else np.float32(np.nan)
+            z = t_out[j] * cos_axis[j]
+            v = h and (range_min <= zero or z >= range_min)
+            valid_out[j] = v
+            z_out[j] = z if v else zero
+            range_out[j] = tj if v else zero
+        if shadow:
+            seg_count[q] = m - q * _SEGMENT_CHUNK
+            seg_lo[q, 0], seg_lo[q, 1], seg_lo[q, 2] = lo0, lo1, lo2
+            seg_hi[q, 0], seg_hi[q, 1], seg_hi[q, 2] = hi0, hi1, hi2
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _k_compact_segments(seg, seg_reach, seg_pixel, seg_count, seg_lo, seg_hi, box_out):
+    """Each chunk's segments (see :func:`_k_labels`) after the previous chunk's, in new arrays
+    ``(seg, reach, pixel)`` of their total count (chunks copied in parallel); the corners of all
+    starts go to ``box_out`` (2, 3) (untouched for no segment)."""
+    n_chunks = len(seg_count)
+    start = np.zeros(n_chunks + 1, np.int64)
+    for q in range(n_chunks):
+        start[q + 1] = start[q] + seg_count[q]
+    m = start[n_chunks]
+    out_seg = np.empty((m, 6), np.float32)
+    out_reach = np.empty(m, np.float32)
+    out_pixel = np.empty(m, np.int32)
+    for q in numba.prange(n_chunks):
+        src, dst = q * _SEGMENT_CHUNK, start[q]
+        for i in range(seg_count[q]):
+            for c in range(6):
+                out_seg[dst + i, c] = seg[src + i, c]
+            out_reach[dst + i] = seg_reach[src + i]
+            out_pixel[dst + i] = seg_pixel[src + i]
+    if m:
+        for c in range(3):
+            lo, hi = np.inf, -np.inf
+            for q in range(n_chunks):
+                if seg_count[q]:
+                    lo = min(lo, np.float64(seg_lo[q, c]))
+                    hi = max(hi, np.float64(seg_hi[q, c]))
+            box_out[0, c] = lo
+            box_out[1, c] = hi
+    return out_seg, out_reach, out_pixel
+
+
+def _segment_params(scene, lighting: Lighting):
+    """The scene- and lighting-dependent inputs of the shadow-segment kernels, or None when the sun
+    is below the horizon (no shadow rays): (sun float32 (3,), offset float32 (3,), eps, top_m,
+    1 / sun_z, shadow_max_m as float32)."""
+    if not lighting.sun[2] > -0.02:
+        return None
+    size_m = float(np.abs(np.asarray(scene.bounds_m, dtype=float)).max())
+    offset = np.asarray(getattr(scene, "raw_offset_m", np.zeros(3)), np.float32)
+    return (lighting.sun.astype(np.float32), offset, np.float32(2e-3 + 4e-6 * size_m),
+            np.float32(scene.bounds_m[5]), np.float32(1.0 / max(float(lighting.sun[2]), 1e-3)),
+            np.float32(lighting.shadow_max_m))
+
+
+def _params_key(params) -> tuple:
+    return tuple(float(v) for part in params for v in np.atleast_1d(part))
 
 
 @functools.lru_cache(maxsize=None)
@@ -1400,7 +1479,6 @@ def _render_rgb_kernels(scene, hits, hit, dirs_w, t_m, lighting, origin_w):
     tables = raw.tables
     has_uv = tables.uv is not None
     uv_table = np.ascontiguousarray(tables.uv, np.float32) if has_uv else np.zeros((1, 3, 2), np.float32)
-    tri = hits._tri() if has_uv else np.zeros(1, np.intp)
     bary = np.ascontiguousarray(raw.bary, np.float32) if has_uv else np.zeros((1, 2), np.float32)
     normal = np.ascontiguousarray(hits.normal_w, np.float32)
     tree_ids, crown_lo, crown_rows, crown_base, crown_span, crown_tint = _crown_sorted(
@@ -1409,24 +1487,25 @@ def _render_rgb_kernels(scene, hits, hit, dirs_w, t_m, lighting, origin_w):
      tone_scale) = _light_terms(lighting)
     origin = np.asarray(origin_w, np.float64)
     visible = np.zeros(n, np.float32)
-    if lighting.sun[2] > -0.02:
-        size_m = float(np.abs(np.asarray(scene.bounds_m, dtype=float)).max())
-        offset = np.asarray(getattr(scene, "raw_offset_m", np.zeros(3)), np.float32)
-        seg = np.empty((n, 6), np.float32)
-        reach = np.empty(n, np.float32)
-        li = np.empty(n, np.int32)
-        box = np.zeros((2, 3))
-        m = _k_segments(hit, d, t, origin, normal, s32, offset, np.float32(2e-3 + 4e-6 * size_m),
-                        np.float32(scene.bounds_m[5]), np.float32(1.0 / max(float(lighting.sun[2]), 1e-3)),
-                        np.float32(lighting.shadow_max_m), seg, reach, li, box)
+    params = _segment_params(scene, lighting)
+    if params is not None:
+        made = hits.__dict__.get("_sun_segments")  # written by the camera's label pass for these params
+        if made is not None and made[0] == _params_key(params):
+            _, seg, reach, li, box, m = made
+        else:
+            seg = np.empty((n, 6), np.float32)
+            reach = np.empty(n, np.float32)
+            li = np.empty(n, np.int32)
+            box = np.zeros((2, 3))
+            m = _k_segments(hit, d, t, origin, normal, *params, seg, reach, li, box)
         if m:
             occluded = np.asarray(scene.cast_any_segments(seg[:m], reach_m=float(reach[:m].max()), raw_frame=True,
                                                           starts_box=(box[0], box[1])), dtype=bool)
             _k_visible(li, occluded, visible)
     rgb = np.empty((n, 3), np.uint8)
-    _k_shade(hit, d, t, origin, normal,
-             np.ascontiguousarray(hits.material_id, np.int32), np.ascontiguousarray(hits.class_id, np.int32),
-             np.ascontiguousarray(hits.instance_id, np.int64), tri, bary, uv_table, has_uv, mat_table,
+    _k_shade(hit, d, t, origin, normal, np.ascontiguousarray(raw.primitive_ids, np.uint32),
+             np.ascontiguousarray(tables.material_id, np.int32), np.ascontiguousarray(hits.class_id, np.int32),
+             np.ascontiguousarray(hits.instance_id, np.int64), bary, uv_table, has_uv, mat_table,
              kind_table, class_kind, tree_ids, np.int64(crown_lo), crown_rows, crown_base, crown_span, crown_tint,
              _texture2(), _texture3_zyx(), s32, visible, sun_rgb, sky_light, leaf_light, bounce, through_k, haze_k, air, horizon,
              zenith, disk_cos, disk, _tone_lut(), tone_scale, rgb)

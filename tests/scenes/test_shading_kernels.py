@@ -181,3 +181,35 @@ def test_flat_mode_and_depth_noise_keep_the_numpy_path():
             assert getattr(got, f).tobytes() == getattr(ref, f).tobytes(), f
         if cfg.shading_mode == "flat":
             assert got.rgb.tobytes() == ref.rgb.tobytes()
+
+
+def test_label_pass_builds_the_same_shadow_segments_as_the_shading():
+    rng = np.random.default_rng(6)
+    scene = random_scene(rng, tree_ids_dense=True)
+    cfg = CameraConfig(width_px=160, height_px=120, hfov_deg=80.0, sun_azimuth_deg=120.0, sun_elevation_deg=30.0)
+    pose = world_from_body(-35.0, -30.0, 2.0, math.radians(40.0))
+    lighting = shading.lighting_from_config(cfg)
+    w_from_c = cfg.world_from_camera(pose)
+    origin = w_from_c[:3, 3]
+    rays = camera.primary_rays(scene, cfg, w_from_c)
+    _, cos_axis, reach_m = camera._ray_tables(cfg)
+    hits = scene.cast_unit_rays(rays, range_max_m=reach_m, origins_w=origin, raw_frame=True)
+    assert camera._labels_and_depth(hits, cos_axis, cfg.range_min_m, (scene, lighting, origin)) is not None
+    key, seg, reach, li, box, m = hits.__dict__["_sun_segments"]
+    n = len(rays)
+    ref_seg, ref_reach, ref_li, ref_box = (np.empty((n, 6), np.float32), np.empty(n, np.float32),
+                                           np.empty(n, np.int32), np.zeros((2, 3)))
+    params = shading._segment_params(scene, lighting)
+    ref_m = shading._k_segments(hits.hit, np.asarray(rays[:, 3:]), hits.t_m, origin, hits.normal_w, *params,
+                                ref_seg, ref_reach, ref_li, ref_box)
+    assert key == shading._params_key(params) and 0.2 * n < m == ref_m < n
+    assert seg[:m].tobytes() == ref_seg[:m].tobytes() and reach[:m].tobytes() == ref_reach[:m].tobytes()
+    assert li[:m].tobytes() == ref_li[:m].tobytes() and box.tobytes() == ref_box.tobytes()
+    # and the frame uses them: the shading builds none of its own
+    segments, calls = shading._k_segments, []
+    shading._k_segments = lambda *a: calls.append(1) or segments(*a)
+    try:
+        render_frame(scene, cfg, pose, np.random.default_rng(0))
+    finally:
+        shading._k_segments = segments
+    assert not calls
