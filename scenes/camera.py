@@ -432,15 +432,18 @@ def _labels_and_depth(hits, cos_axis: np.ndarray, range_min_m: float, shadow=Non
     from scenes import shading
 
     params = shading._segment_params(shadow[0], shadow[1]) if shadow is not None else None
+    lanes = shading._segment_lanes()
+    seg_count = np.zeros(lanes, np.int64)
+    seg_lo, seg_hi = np.empty((lanes, 3), np.float32), np.empty((lanes, 3), np.float32)
     if params is not None:
-        n_chunks = -(-n // shading._SEGMENT_CHUNK)
-        seg, seg_reach, seg_pixel = np.empty((n, 6), np.float32), np.empty(n, np.float32), np.empty(n, np.int32)
-        seg_count = np.zeros(n_chunks, np.int64)
-        seg_lo, seg_hi = np.empty((n_chunks, 3), np.float32), np.empty((n_chunks, 3), np.float32)
+        n_chunks = (n + shading._SEGMENT_CHUNK - 1) // shading._SEGMENT_CHUNK
+        lane_rows = (n_chunks + lanes - 1) // lanes * shading._SEGMENT_CHUNK  # a lane's pixels, at most
+        rows = lanes * lane_rows
+        seg, seg_reach, seg_pixel = np.empty((rows, 6), np.float32), np.empty(rows, np.float32), np.empty(rows, np.int32)
         origin, seg_inputs = np.asarray(shadow[2], np.float64), params
     else:  # no shadow rays: empty outputs the kernel does not touch
+        lane_rows = 0
         seg, seg_reach, seg_pixel = np.empty((0, 6), np.float32), np.empty(0, np.float32), np.empty(0, np.int32)
-        seg_count, seg_lo, seg_hi = np.zeros(0, np.int64), np.empty((0, 3), np.float32), np.empty((0, 3), np.float32)
         origin = np.zeros(3)
         seg_inputs = (np.zeros(3, np.float32), np.zeros(3, np.float32), np.float32(0), np.float32(0), np.float32(0),
                       np.float32(0))
@@ -449,14 +452,17 @@ def _labels_and_depth(hits, cos_axis: np.ndarray, range_min_m: float, shadow=Non
         np.ascontiguousarray(raw.normals, np.float32), np.ascontiguousarray(raw.primitive_ids, np.uint32),
         np.uint32(tables.triangle_count), tables.instance, tables.class_id, cos_axis,
         np.float32(range_min_m), hit, t_m, normal, instance, class_id, z, range_m, valid,
-        params is not None, origin, *seg_inputs, seg, seg_reach, seg_pixel, seg_count, seg_lo, seg_hi)
+        params is not None, origin, *seg_inputs, lane_rows, seg, seg_reach, seg_pixel, seg_count, seg_lo, seg_hi)
     raw.hit = hit
     hits.__dict__.update(t_m=t_m, hit=hit, normal_w=normal, instance_id=instance, class_id=class_id)
-    if params is not None:
+    if params is not None:  # each lane's segments, contiguous, and the corners of all their starts
+        used = np.flatnonzero(seg_count)
+        parts = [(seg[w * lane_rows:w * lane_rows + seg_count[w]], seg_reach[w * lane_rows:w * lane_rows + seg_count[w]],
+                  seg_pixel[w * lane_rows:w * lane_rows + seg_count[w]]) for w in used]
         box = np.zeros((2, 3))
-        seg, seg_reach, seg_pixel = shading._k_compact_segments(seg, seg_reach, seg_pixel, seg_count, seg_lo, seg_hi,
-                                                                box)
-        hits.__dict__["_sun_segments"] = (shading._params_key(params), seg, seg_reach, seg_pixel, box, len(seg))
+        if len(used):
+            box = np.stack([seg_lo[used].min(axis=0), seg_hi[used].max(axis=0)]).astype(np.float64)
+        hits.__dict__["_sun_segments"] = (shading._params_key(params), parts, box)
     return z, range_m, valid
 
 

@@ -1272,100 +1272,78 @@ def _k_shade(hit, d, t, origin, normal, prim, tab_material, class_id, instance_i
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _k_labels(t_raw, reach, rays, normals, prim, tri_count, tab_instance, tab_class, cos_axis,
              range_min, hit_out, t_out, normal_out, instance_out, class_out, z_out, range_out,
-             valid_out, shadow, origin, sun, offset, eps, top_m, inv_sz, shadow_max_m, seg, seg_reach, seg_pixel,
-             seg_count, seg_lo, seg_hi):
+             valid_out, shadow, origin, sun, offset, eps, top_m, inv_sz, shadow_max_m, lane_rows, seg, seg_reach,
+             seg_pixel, seg_count, seg_lo, seg_hi):
     """A camera frame's label fields and depth from Open3D's answer, per pixel (see scenes.camera).
 
     ``t_raw``: Open3D's float32 ``t_hit``; ``reach``: float64 cast range of each ray. A pixel sees a
     surface where ``t <= reach`` (compared in float64, as Hits has it) and ``t < inf``; ``t_out`` is
     its ``t_m`` (inf elsewhere).
 
-    With ``shadow``, the same pass writes the shadow segments of :func:`_k_segments` (same values):
-    chunk q of ``_SEGMENT_CHUNK`` pixels puts its ``seg_count[q]`` segments, reaches and pixels in
-    its own rows from ``q * _SEGMENT_CHUNK`` on, and the corners of their starts in ``seg_lo[q]``,
-    ``seg_hi[q]``; :func:`_k_compact_segments` then closes the gaps."""
+    The pixels go in chunks of ``_SEGMENT_CHUNK`` to ``len(seg_count)`` lanes run in parallel, lane
+    w taking chunks w, w + lanes, ... With ``shadow``, the same pass writes the shadow segments of
+    :func:`_k_segments` (same values): lane w puts its ``seg_count[w]`` segments, their reaches and
+    pixels in rows ``w * lane_rows`` on, in pixel order, and the corners of their starts in
+    ``seg_lo[w]``, ``seg_hi[w]``. So each lane's segments are already contiguous: no compaction."""
     zero = np.float32(0.0)
     inf = np.float32(np.inf)
     n = len(t_raw)
-    for q in numba.prange((n + _SEGMENT_CHUNK - 1) // _SEGMENT_CHUNK):
-        m = q * _SEGMENT_CHUNK
+    n_chunks = (n + _SEGMENT_CHUNK - 1) // _SEGMENT_CHUNK
+    n_lanes = len(seg_count)
+    for w in numba.prange(n_lanes):
+        m = w * lane_rows
         lo0, lo1, lo2 = inf, inf, inf
         hi0, hi1, hi2 = -inf, -inf, -inf
-        for j in range(q * _SEGMENT_CHUNK, min(n, (q + 1) * _SEGMENT_CHUNK)):
-            tj = t_raw[j]
-            h = np.float64(tj) <= reach[j] and tj < inf
-            hit_out[j] = h
-            t_out[j] = tj if h else inf
-            k = prim[j] if h else np.uint32(tri_count)
-            instance_out[j] = tab_instance[k]
-            class_out[j] = tab_class[k]
-            if h:  # the geometric normal turned to face the ray (toward its origin)
-                dot = normals[j, 0] * rays[j, 3] + normals[j, 1] * rays[j, 4] + normals[j, 2] * rays[j, 5]
-                sign = np.float32(-1.0) if dot > 0 else np.float32(1.0)
-                n0, n1, n2 = normals[j, 0] * sign, normals[j, 1] * sign, normals[j, 2] * sign
-                normal_out[j, 0], normal_out[j, 1], normal_out[j, 2] = n0, n1, n2
-                if shadow and n0 * sun[0] + n1 * sun[1] + n2 * sun[2] > zero:  # faces the sun: a shadow ray
-                    tm = t_out[j]
-                    px = np.float32(np.float64(tm * rays[j, 3]) + origin[0])  # as _nb_point forms it
-                    py = np.float32(np.float64(tm * rays[j, 4]) + origin[1])
-                    pz = np.float32(np.float64(tm * rays[j, 5]) + origin[2])
-                    r = (top_m - pz) * inv_sz + np.float32(1.0)
-                    r = min(max(r, zero), shadow_max_m)
-                    sx = n0 * eps + px - offset[0]
-                    sy = n1 * eps + py - offset[1]
-                    sz = n2 * eps + pz - offset[2]
-                    seg[m, 0], seg[m, 1], seg[m, 2] = sx, sy, sz
-                    seg[m, 3], seg[m, 4], seg[m, 5] = r * sun[0], r * sun[1], r * sun[2]
-                    seg_reach[m] = r
-                    seg_pixel[m] = j
-                    lo0, lo1, lo2 = min(lo0, sx), min(lo1, sy), min(lo2, sz)
-                    hi0, hi1, hi2 = max(hi0, sx), max(hi1, sy), max(hi2, sz)
-                    m += 1
-            else:  # normal * 0, as Hits.normal_w has it: a signed zero (NaN stays NaN)
-                for c in range(3):
-                    v = normals[j, c]
-                    normal_out[j, c] = np.float32(math.copysign(0.0, v)) if math.isfinite(v) else np.float32(np.nan)
-            z = t_out[j] * cos_axis[j]
-            v = h and (range_min <= zero or z >= range_min)
-            valid_out[j] = v
-            z_out[j] = z if v else zero
-            range_out[j] = tj if v else zero
+        for q in range(w, n_chunks, n_lanes):
+            for j in range(q * _SEGMENT_CHUNK, min(n, (q + 1) * _SEGMENT_CHUNK)):
+                tj = t_raw[j]
+                h = np.float64(tj) <= reach[j] and tj < inf
+                hit_out[j] = h
+                t_out[j] = tj if h else inf
+                k = prim[j] if h else np.uint32(tri_count)
+                instance_out[j] = tab_instance[k]
+                class_out[j] = tab_class[k]
+                if h:  # the geometric normal turned to face the ray (toward its origin)
+                    dot = normals[j, 0] * rays[j, 3] + normals[j, 1] * rays[j, 4] + normals[j, 2] * rays[j, 5]
+                    sign = np.float32(-1.0) if dot > 0 else np.float32(1.0)
+                    n0, n1, n2 = normals[j, 0] * sign, normals[j, 1] * sign, normals[j, 2] * sign
+                    normal_out[j, 0], normal_out[j, 1], normal_out[j, 2] = n0, n1, n2
+                    if shadow and n0 * sun[0] + n1 * sun[1] + n2 * sun[2] > zero:  # faces the sun: a shadow ray
+                        tm = t_out[j]
+                        px = np.float32(np.float64(tm * rays[j, 3]) + origin[0])  # as _nb_point forms it
+                        py = np.float32(np.float64(tm * rays[j, 4]) + origin[1])
+                        pz = np.float32(np.float64(tm * rays[j, 5]) + origin[2])
+                        r = (top_m - pz) * inv_sz + np.float32(1.0)
+                        r = min(max(r, zero), shadow_max_m)
+                        sx = n0 * eps + px - offset[0]
+                        sy = n1 * eps + py - offset[1]
+                        sz = n2 * eps + pz - offset[2]
+                        seg[m, 0], seg[m, 1], seg[m, 2] = sx, sy, sz
+                        seg[m, 3], seg[m, 4], seg[m, 5] = r * sun[0], r * sun[1], r * sun[2]
+                        seg_reach[m] = r
+                        seg_pixel[m] = j
+                        lo0, lo1, lo2 = min(lo0, sx), min(lo1, sy), min(lo2, sz)
+                        hi0, hi1, hi2 = max(hi0, sx), max(hi1, sy), max(hi2, sz)
+                        m += 1
+                else:  # normal * 0, as Hits.normal_w has it: a signed zero (NaN stays NaN)
+                    for c in range(3):
+                        v = normals[j, c]
+                        normal_out[j, c] = np.float32(math.copysign(0.0, v)) if math.isfinite(v) else np.float32(np.nan)
+                z = t_out[j] * cos_axis[j]
+                v = h and (range_min <= zero or z >= range_min)
+                valid_out[j] = v
+                z_out[j] = z if v else zero
+                range_out[j] = tj if v else zero
         if shadow:
-            seg_count[q] = m - q * _SEGMENT_CHUNK
-            seg_lo[q, 0], seg_lo[q, 1], seg_lo[q, 2] = lo0, lo1, lo2
-            seg_hi[q, 0], seg_hi[q, 1], seg_hi[q, 2] = hi0, hi1, hi2
+            seg_count[w] = m - w * lane_rows
+            seg_lo[w, 0], seg_lo[w, 1], seg_lo[w, 2] = lo0, lo1, lo2
+            seg_hi[w, 0], seg_hi[w, 1], seg_hi[w, 2] = hi0, hi1, hi2
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _k_compact_segments(seg, seg_reach, seg_pixel, seg_count, seg_lo, seg_hi, box_out):
-    """Each chunk's segments (see :func:`_k_labels`) after the previous chunk's, in new arrays
-    ``(seg, reach, pixel)`` of their total count (chunks copied in parallel); the corners of all
-    starts go to ``box_out`` (2, 3) (untouched for no segment)."""
-    n_chunks = len(seg_count)
-    start = np.zeros(n_chunks + 1, np.int64)
-    for q in range(n_chunks):
-        start[q + 1] = start[q] + seg_count[q]
-    m = start[n_chunks]
-    out_seg = np.empty((m, 6), np.float32)
-    out_reach = np.empty(m, np.float32)
-    out_pixel = np.empty(m, np.int32)
-    for q in numba.prange(n_chunks):
-        src, dst = q * _SEGMENT_CHUNK, start[q]
-        for i in range(seg_count[q]):
-            for c in range(6):
-                out_seg[dst + i, c] = seg[src + i, c]
-            out_reach[dst + i] = seg_reach[src + i]
-            out_pixel[dst + i] = seg_pixel[src + i]
-    if m:
-        for c in range(3):
-            lo, hi = np.inf, -np.inf
-            for q in range(n_chunks):
-                if seg_count[q]:
-                    lo = min(lo, np.float64(seg_lo[q, c]))
-                    hi = max(hi, np.float64(seg_hi[q, c]))
-            box_out[0, c] = lo
-            box_out[1, c] = hi
-    return out_seg, out_reach, out_pixel
+def _segment_lanes() -> int:
+    """Lanes of the camera's label pass: numba's threads, at most 4 (each lane's shadow segments go
+    to Open3D in one call of their own)."""
+    return max(1, min(numba.get_num_threads(), 4))
 
 
 def _segment_params(scene, lighting: Lighting):
@@ -1491,15 +1469,17 @@ def _render_rgb_kernels(scene, hits, hit, dirs_w, t_m, lighting, origin_w):
     if params is not None:
         made = hits.__dict__.get("_sun_segments")  # written by the camera's label pass for these params
         if made is not None and made[0] == _params_key(params):
-            _, seg, reach, li, box, m = made
+            _, parts, box = made
         else:
             seg = np.empty((n, 6), np.float32)
             reach = np.empty(n, np.float32)
             li = np.empty(n, np.int32)
             box = np.zeros((2, 3))
             m = _k_segments(hit, d, t, origin, normal, *params, seg, reach, li, box)
-        if m:
-            occluded = np.asarray(scene.cast_any_segments(seg[:m], reach_m=float(reach[:m].max()), raw_frame=True,
+            parts = [(seg[:m], reach[:m], li[:m])] if m else []
+        reach_m = max((float(p[1].max()) for p in parts), default=0.0)
+        for seg, _, li in parts:  # one occlusion cast per part (the label pass's lanes)
+            occluded = np.asarray(scene.cast_any_segments(seg, reach_m=reach_m, raw_frame=True,
                                                           starts_box=(box[0], box[1])), dtype=bool)
             _k_visible(li, occluded, visible)
     rgb = np.empty((n, 3), np.uint8)

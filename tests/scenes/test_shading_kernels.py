@@ -195,16 +195,19 @@ def test_label_pass_builds_the_same_shadow_segments_as_the_shading():
     _, cos_axis, reach_m = camera._ray_tables(cfg)
     hits = scene.cast_unit_rays(rays, range_max_m=reach_m, origins_w=origin, raw_frame=True)
     assert camera._labels_and_depth(hits, cos_axis, cfg.range_min_m, (scene, lighting, origin)) is not None
-    key, seg, reach, li, box, m = hits.__dict__["_sun_segments"]
+    key, parts, box = hits.__dict__["_sun_segments"]
     n = len(rays)
     ref_seg, ref_reach, ref_li, ref_box = (np.empty((n, 6), np.float32), np.empty(n, np.float32),
                                            np.empty(n, np.int32), np.zeros((2, 3)))
     params = shading._segment_params(scene, lighting)
     ref_m = shading._k_segments(hits.hit, np.asarray(rays[:, 3:]), hits.t_m, origin, hits.normal_w, *params,
                                 ref_seg, ref_reach, ref_li, ref_box)
-    assert key == shading._params_key(params) and 0.2 * n < m == ref_m < n
-    assert seg[:m].tobytes() == ref_seg[:m].tobytes() and reach[:m].tobytes() == ref_reach[:m].tobytes()
-    assert li[:m].tobytes() == ref_li[:m].tobytes() and box.tobytes() == ref_box.tobytes()
+    seg, reach, li = (np.concatenate([p[k] for p in parts]) for k in range(3))
+    assert 1 <= len(parts) <= shading._segment_lanes() and all(np.all(np.diff(p[2]) > 0) for p in parts)
+    order = np.argsort(li)  # the lanes hold interleaved chunks of pixels: compare in pixel order
+    assert key == shading._params_key(params) and 0.2 * n < len(li) == ref_m < n
+    assert seg[order].tobytes() == ref_seg[:ref_m].tobytes() and reach[order].tobytes() == ref_reach[:ref_m].tobytes()
+    assert li[order].tobytes() == ref_li[:ref_m].tobytes() and box.tobytes() == ref_box.tobytes()
     # and the frame uses them: the shading builds none of its own
     segments, calls = shading._k_segments, []
     shading._k_segments = lambda *a: calls.append(1) or segments(*a)
