@@ -330,16 +330,19 @@ def optical_rays(config: CameraConfig) -> np.ndarray:
 
 @functools.lru_cache(maxsize=16)
 def _ray_tables(config: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(optical rays (N, 3) float32, cos to the axis (N,) float32, per-ray cast range (N,) float64).
+    """(optical rays (N, 3) float32, cos to the axis (N,) float32, per-ray cast range (checked
+    float64 (N,), :class:`scenes.raycast.CheckedLengths`)).
 
     The rays in float32, as they are cast (Open3D takes float32): half the memory a frame reads to
     rotate them into the world (:func:`scenes.raycast.unit_rays` still sums in float64)."""
+    from scenes.raycast import CheckedLengths  # not at import: it loads Open3D
+
     rays = optical_rays(config)
     cos_axis = np.ascontiguousarray(rays[:, 2])
-    reach = config.range_max_m / cos_axis
+    reach = CheckedLengths(config.range_max_m / cos_axis)
     cos32 = cos_axis.astype(np.float32)
     rays32 = rays.astype(np.float32)
-    for arr in (rays32, cos32, reach):
+    for arr in (rays32, cos32):
         arr.setflags(write=False)
     return rays32, cos32, reach
 

@@ -911,6 +911,26 @@ def _as_length(name: str, value) -> float:
     return v
 
 
+class CheckedLengths:
+    """Per-ray ranges (metres) checked once, for a sensor that casts with the same table every time
+    (a camera's per-pixel reach): :meth:`Scene.cast_unit_rays` takes it as ``range_max_m`` without
+    checking the N values again. ``values``: a read-only float64 (N,) copy; ``max_m`` their maximum."""
+
+    __slots__ = ("values", "max_m")
+
+    def __init__(self, values, name: str = "range_max_m"):
+        arr = np.asarray(values, np.float64)
+        if arr.ndim != 1:
+            raise InputError(f"{name} must be an array of numbers, got shape {arr.shape}")
+        arr = np.array(_as_lengths(name, arr, len(arr)))  # a copy of our own: nobody else can change it
+        arr.setflags(write=False)
+        self.values = arr
+        self.max_m = float(arr.max()) if len(arr) else 0.0
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+
 def _as_lengths(name: str, value, n: int, *, allow_inf: bool = True) -> np.ndarray:
     """float64 (N,) of non-negative lengths from a scalar or (N,) array."""
     try:
@@ -1396,11 +1416,12 @@ class Scene:
         return self._rays(origins_w, directions_w)[1]
 
     def cast(self, origins_w, directions_w, *, range_max_m=np.inf) -> Hits:
-        """First hit of each ray within ``range_max_m`` (metres; a number or one per ray).
+        """First hit of each ray within ``range_max_m`` (metres; a number, one per ray, or a
+        :class:`CheckedLengths` of N ranges checked once for many casts).
 
         ``origins_w`` (N, 3) or (3,) for one shared origin; ``directions_w`` (N, 3), any non-zero
-        length (normalised here). One Open3D cast_rays call; no Python loop per ray. Fields beyond
-        ``t_m`` and ``hit`` are computed when first read.
+        length (normalised here). One Open3D cast_rays call; no Python loop per ray. Every field is
+        computed when first read.
         """
         origins, rays, box = self._rays(origins_w, directions_w)
         return self._cast(origins, rays, range_max_m, box)
@@ -1447,7 +1468,11 @@ class Scene:
     def _cast(self, origins: np.ndarray | None, rays: np.ndarray, range_max_m, box=None) -> Hits:
         """Cast prepared rays; ``origins`` (N, 3) float64 world, or None to take them from ``rays``."""
         n = len(rays)
-        if np.ndim(range_max_m) == 0:
+        if isinstance(range_max_m, CheckedLengths):
+            if len(range_max_m) != n:
+                raise InputError(f"range_max_m holds {len(range_max_m)} ranges for {n} rays")
+            range_max, reach = range_max_m.values, range_max_m.max_m
+        elif np.ndim(range_max_m) == 0:
             range_max = reach = _as_length("range_max_m", range_max_m)
         else:
             range_max = _as_lengths("range_max_m", range_max_m, n)

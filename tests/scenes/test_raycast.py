@@ -392,3 +392,23 @@ def test_openmp_threads_wait_passively_unless_the_user_says_otherwise():
     out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "ACTIVE"}, capture_output=True,
                          text=True, check=True)
     assert out.stdout.strip() == "ACTIVE"
+
+
+def test_checked_lengths_are_checked_once_and_cast_like_an_array():
+    from scenes.raycast import CheckedLengths
+
+    v = np.array([[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0]], float)
+    scene = Scene.from_meshes([SceneMesh(v, np.array([[0, 1, 2], [0, 2, 3]]), 1, "ground", default_material("ground"))])
+    origins = np.array([[0.0, 0.0, 3.0], [1.0, 0.0, 5.0], [0.0, 1.0, 2.0]])
+    down = np.tile([0.0, 0.0, -1.0], (3, 1))
+    ranges = np.array([4.0, 4.0, 1.5])
+    checked = CheckedLengths(ranges)
+    ranges[0] = 0.1  # the table keeps its own copy
+    a = scene.cast(origins, down, range_max_m=checked)
+    b = scene.cast(origins, down, range_max_m=np.array([4.0, 4.0, 1.5]))
+    assert a.hit.tolist() == b.hit.tolist() == [True, False, False] and a.t_m.tobytes() == b.t_m.tobytes()
+    assert checked.max_m == 4.0 and not checked.values.flags.writeable and len(checked) == 3
+    with pytest.raises(InputError, match=r"range_max_m must be >= 0, got -1.0"):
+        CheckedLengths([1.0, -1.0])
+    with pytest.raises(InputError, match=r"range_max_m holds 3 ranges for 2 rays"):
+        scene.cast(origins[:2], down[:2], range_max_m=checked)
