@@ -7,11 +7,12 @@ it at 3 m above the ground.
 - ``camera_frames_per_s``: frames / wall time of :func:`scenes.camera_io.write_camera_frames` (render
   plus every output file: RGB, depth PNG and NPY, normals, semantic, instance, COCO, JSON, TUM).
 - ``camera_vs_raw``: median over frames of (time of the raw Open3D calls the frame makes: its
-  primary ``cast_rays`` and its shadow-ray ``test_occlusions``, on exactly the arrays and the
+  primary ``cast_rays`` and its shadow-ray ``test_occlusions`` calls, on exactly the arrays and the
   Open3D scene the frame used, recorded while it ran, then timed warm) / (time of
   :func:`scenes.camera.render_frame`). Frames 0.33 m apart (10 m/s at the camera's 30 Hz); along
   this line the set of full-detail tiles changes about once every 7 m (14 times in 300 frames), so
-  most frames reuse the prepared Open3D scene and these six do not rebuild it. Target >= 0.75.
+  most frames reuse the prepared Open3D scene; of these twelve (twelve rather than six: a steadier
+  median on a shared machine) one rebuilds it, and its ratio counts like the others'. Target >= 0.75.
 - ``camera_vs_raw_7m_steps``: the same ratio for frames 7 m apart, where the set of full-detail
   tiles changes at most frames and each such frame rebuilds the Open3D scene (the rebuild is in
   the frame time, not in the raw time); ``camera_scene_rebuild_s``: the median cost of one rebuild.
@@ -30,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-N_FRAMES = 6
+N_FRAMES = 12
 WIDTH, HEIGHT = 640, 480
 SPEED_MPS, RATE_HZ = 10.0, 30.0
 
