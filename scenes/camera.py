@@ -408,9 +408,8 @@ def _labels_and_depth(hits, cos_axis: np.ndarray, range_min_m: float, shadow=Non
     Fills the fields :class:`~scenes.raycast.Hits` would compute from Open3D's answer when first read
     (``t_m``, ``hit``, ``normal_w``, ``instance_id``, ``class_id``), with the same values, so the frame
     and the shading read them without more passes (the shading takes materials and UVs through the
-    triangle ids itself). None
-    where ``hits`` does not come straight from a cast to a per-pixel range (then the caller computes
-    the depth itself).
+    triangle ids itself). None where ``hits`` does not come straight from a cast to a per-pixel
+    range (then the caller computes the depth itself).
 
     ``shadow``: ``(scene, lighting, origin_w)`` of an RGB frame in full shading; the same pass then
     builds its shadow segments, which :func:`scenes.shading.render_rgb` takes from ``hits``.

@@ -850,8 +850,8 @@ def _rows(a: np.ndarray, index: np.ndarray) -> np.ndarray:
 def _bbox(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """float64 (lo, hi) of the first three columns of (N, >= 3) points (NaN propagates, as in min/max).
 
-    One compiled pass over the rows when they are C-contiguous float32 or float64 (a camera's
-    300,000 shadow segments: 0.2 ms instead of 2 ms of strided column reductions)."""
+    One compiled pass over the rows when they are C-contiguous float32 or float64 (200,000 shadow
+    segments: 0.4 ms instead of 1-2 ms of strided column reductions)."""
     if len(points) == 1:
         p = np.array(points[0, :3], np.float64)
         return p, p
@@ -1014,6 +1014,11 @@ def rays_from_pose(directions_h: np.ndarray, rotation: np.ndarray, origin: np.nd
     return out
 
 
+# From this many rays (a camera frame, a VLP-16 scan) unit_rays builds them on all of numba's threads;
+# fewer are built serially (a parallel launch costs more than a small ray set).
+PARALLEL_RAYS = 100_000
+
+
 def unit_rays(directions: np.ndarray, rotation: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """:func:`rays_from_pose` for unit (N, 3) ``directions`` and an orthonormal ``rotation``, in one
     compiled pass: the same bytes, about twice as fast, and no (N, 4) homogeneous copy. float32
@@ -1022,11 +1027,8 @@ def unit_rays(directions: np.ndarray, rotation: np.ndarray, origin: np.ndarray) 
     d = directions if getattr(directions, "dtype", None) == np.float32 else np.asarray(directions, np.float64)
     kernel = _rays_kernel_parallel if len(d) >= PARALLEL_RAYS else _rays_kernel
     kernel(np.ascontiguousarray(d), np.ascontiguousarray(rotation, np.float64),
-                 np.ascontiguousarray(origin, np.float64), out)
+           np.ascontiguousarray(origin, np.float64), out)
     return out
-
-
-PARALLEL_RAYS = 100_000  # from this many rays (a camera frame, a VLP-16 scan) unit_rays uses both cores
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
@@ -1044,8 +1046,8 @@ def _rays_kernel(dirs, rot, origin, out):  # pragma: no cover - compiled
     (widened to float64), into ``out``.
 
     The bytes of :func:`rays_from_pose`: the sums in its order, in float64, rounded once (the trailing
-    ``+ 0.0`` is its ``1 * 0`` term, which turns a sum of negative zeros into +0). Serial: a parallel
-    launch on a shared machine can wait a whole scheduler slice for its second thread.
+    ``+ 0.0`` is its ``1 * 0`` term, which turns a sum of negative zeros into +0). Serial; large ray
+    sets run it in blocks through :func:`_rays_kernel_parallel`.
     """
     o0, o1, o2 = np.float32(origin[0]), np.float32(origin[1]), np.float32(origin[2])
     for i in range(len(dirs)):

@@ -924,11 +924,12 @@ def _planar(a) -> np.ndarray:
 
 # ---- fused per-pixel kernels (numba) ------------------------------------------------------------
 #
-# The full-mode shading of :func:`render_rgb` as two kernels that read Open3D's answer and the cached
-# tables directly: ``_k_segments`` (the shadow segments of the sun-facing hit pixels, compacted in
-# pixel order) and, after the one occlusion cast, ``_k_shade`` (per pixel: textured colour, then sun,
-# sky and bounce light, haze, tone map and sRGB; the sky for the misses), writing the uint8 image;
-# and ``_k_labels``, which :mod:`scenes.camera` uses for a frame's depth, normals and ids. In
+# The full-mode shading of :func:`render_rgb` as kernels that read Open3D's answer and the cached
+# tables directly. The shadow segments of the sun-facing hit pixels come from ``_k_labels``, which
+# :mod:`scenes.camera` runs for a frame's depth, normals and ids and which writes them per lane in
+# the same pass, or else from ``_k_segments`` (in pixel order); after the occlusion casts (one per
+# lane), ``_k_shade`` does per pixel the textured colour, then sun, sky and bounce light, haze, tone
+# map and sRGB (the sky for the misses), writing the uint8 image. In
 # ``_k_shade`` and ``_k_labels`` each pixel is independent (prange, no reductions), so the result
 # does not depend on the thread count; ``_k_shade`` deals out blocks of 1,024 pixels in stripes, so
 # each thread gets some sky, crowns and ground (in halves, the ground half finished first and its
