@@ -1132,6 +1132,7 @@ def _k_shade(hit, d, t, origin, normal, prim, tab_material, class_id, instance_i
     lift = np.float32(math.sin(math.radians(2.0)))
     cos_h = np.float32(math.cos(math.radians(2.0)))
     top = np.float32(len(tone_lut) - 1)
+    n_rows = np.uint32(len(tab_material))  # triangles + the trailing miss row
     n_px = len(hit)
     n_blocks = (n_px + 1023) // 1024
     for q in numba.prange(64):  # blocks q, q + 64, ...: each thread gets all parts of the image
@@ -1141,6 +1142,8 @@ def _k_shade(hit, d, t, origin, normal, prim, tab_material, class_id, instance_i
                     _nb_sky(d, j, sun, sun_rgb, horizon, zenith, disk_cos, disk, tone_lut, tone_scale, rgb)
                     continue
                 tri_j = prim[j]  # a hit pixel's triangle: its row in the label tables
+                if tri_j >= n_rows:  # a hit mask wider than Open3D's hits: the miss row, as Hits has it
+                    tri_j = n_rows - 1
                 m = tab_material[tri_j]
                 kd = kind_table[m]
                 if kd == 0:
@@ -1488,6 +1491,6 @@ def _render_rgb_kernels(scene, hits, hit, dirs_w, t_m, lighting, origin_w):
              np.ascontiguousarray(tables.material_id, np.int32), np.ascontiguousarray(hits.class_id, np.int32),
              np.ascontiguousarray(hits.instance_id, np.int64), bary, uv_table, has_uv, mat_table,
              kind_table, class_kind, tree_ids, np.int64(crown_lo), crown_rows, crown_base, crown_span, crown_tint,
-             _texture2(), _texture3_zyx(), s32, visible, sun_rgb, sky_light, leaf_light, bounce, through_k, haze_k, air, horizon,
-             zenith, disk_cos, disk, _tone_lut(), tone_scale, rgb)
+             _texture2(), _texture3_zyx(), s32, visible, sun_rgb, sky_light, leaf_light, bounce, through_k, haze_k,
+             air, horizon, zenith, disk_cos, disk, _tone_lut(), tone_scale, rgb)
     return rgb
