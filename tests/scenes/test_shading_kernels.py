@@ -216,3 +216,17 @@ def test_label_pass_builds_the_same_shadow_segments_as_the_shading():
     finally:
         shading._k_segments = segments
     assert not calls
+
+
+def test_a_hit_mask_wider_than_the_casts_hits_stays_inside_the_tables():
+    rng = np.random.default_rng(8)
+    scene = random_scene(rng, tree_ids_dense=True)
+    cfg = CameraConfig(width_px=64, height_px=48, hfov_deg=90.0, sun_azimuth_deg=200.0, sun_elevation_deg=35.0)
+    w_from_c = cfg.world_from_camera(world_from_body(-35.0, -30.0, 2.0, 0.7, 0.3))
+    rays = camera.primary_rays(scene, cfg, w_from_c)
+    hits = scene.cast_unit_rays(rays, origins_w=w_from_c[:3, 3], raw_frame=True)
+    assert (~hits.hit).any()  # some sky
+    everything = np.ones(len(rays), bool)
+    rgb = shading.render_rgb(scene, hits, everything, rays[:, 3:], np.where(hits.hit, hits.t_m, 1.0),
+                             shading.lighting_from_config(cfg), origin_w=w_from_c[:3, 3])
+    assert rgb.shape == (len(rays), 3) and rgb.dtype == np.uint8
