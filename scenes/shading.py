@@ -1037,6 +1037,24 @@ def _nb_faces_sun(hit, normal, sun, j):
 _SEGMENT_CHUNK = 8192
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _nb_put_segment(seg, reach_out, pixel_out, m, j, n0, n1, n2, px, py, pz, sun, offset, eps, top_m, inv_sz,
+                    shadow_max_m):
+    """Row m of a shadow-segment table for pixel j (hit point p, sun-facing normal n): the start
+    ``n * eps + p - offset`` and ``sun * reach``, the reach (to the scene top, clamped) and the
+    pixel; returns the start. The one formula of ``_k_segments`` and ``_k_labels``."""
+    r = (top_m - pz) * inv_sz + np.float32(1.0)
+    r = min(max(r, np.float32(0.0)), shadow_max_m)
+    sx = n0 * eps + px - offset[0]
+    sy = n1 * eps + py - offset[1]
+    sz = n2 * eps + pz - offset[2]
+    seg[m, 0], seg[m, 1], seg[m, 2] = sx, sy, sz
+    seg[m, 3], seg[m, 4], seg[m, 5] = r * sun[0], r * sun[1], r * sun[2]
+    reach_out[m] = r
+    pixel_out[m] = j
+    return sx, sy, sz
+
+
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _k_segments(hit, d, t, origin, normal, sun, offset, eps, top_m, inv_sz, shadow_max_m, seg, reach_out, li_out,
                 box_out):
@@ -1066,15 +1084,9 @@ def _k_segments(hit, d, t, origin, normal, sun, offset, eps, top_m, inv_sz, shad
         for j in range(q * _SEGMENT_CHUNK, min(n, (q + 1) * _SEGMENT_CHUNK)):
             if not _nb_faces_sun(hit, normal, sun, j):
                 continue
-            reach = (top_m - _nb_point(d, t, origin, j, 2)) * inv_sz + np.float32(1.0)
-            reach = min(max(reach, np.float32(0.0)), shadow_max_m)
-            reach_out[m] = reach
-            li_out[m] = j
-            x = normal[j, 0] * eps + _nb_point(d, t, origin, j, 0) - offset[0]
-            y = normal[j, 1] * eps + _nb_point(d, t, origin, j, 1) - offset[1]
-            z = normal[j, 2] * eps + _nb_point(d, t, origin, j, 2) - offset[2]
-            seg[m, 0], seg[m, 1], seg[m, 2] = x, y, z
-            seg[m, 3], seg[m, 4], seg[m, 5] = reach * sun[0], reach * sun[1], reach * sun[2]
+            x, y, z = _nb_put_segment(seg, reach_out, li_out, m, j, normal[j, 0], normal[j, 1], normal[j, 2],
+                                      _nb_point(d, t, origin, j, 0), _nb_point(d, t, origin, j, 1),
+                                      _nb_point(d, t, origin, j, 2), sun, offset, eps, top_m, inv_sz, shadow_max_m)
             lo0, lo1, lo2 = min(lo0, x), min(lo1, y), min(lo2, z)
             hi0, hi1, hi2 = max(hi0, x), max(hi1, y), max(hi2, z)
             m += 1
@@ -1317,15 +1329,8 @@ def _k_labels(t_raw, reach, rays, normals, prim, tri_count, tab_instance, tab_cl
                         px = np.float32(np.float64(tm * rays[j, 3]) + origin[0])  # as _nb_point forms it
                         py = np.float32(np.float64(tm * rays[j, 4]) + origin[1])
                         pz = np.float32(np.float64(tm * rays[j, 5]) + origin[2])
-                        r = (top_m - pz) * inv_sz + np.float32(1.0)
-                        r = min(max(r, zero), shadow_max_m)
-                        sx = n0 * eps + px - offset[0]
-                        sy = n1 * eps + py - offset[1]
-                        sz = n2 * eps + pz - offset[2]
-                        seg[m, 0], seg[m, 1], seg[m, 2] = sx, sy, sz
-                        seg[m, 3], seg[m, 4], seg[m, 5] = r * sun[0], r * sun[1], r * sun[2]
-                        seg_reach[m] = r
-                        seg_pixel[m] = j
+                        sx, sy, sz = _nb_put_segment(seg, seg_reach, seg_pixel, m, j, n0, n1, n2, px, py, pz, sun,
+                                                     offset, eps, top_m, inv_sz, shadow_max_m)
                         lo0, lo1, lo2 = min(lo0, sx), min(lo1, sy), min(lo2, sz)
                         hi0, hi1, hi2 = max(hi0, sx), max(hi1, sy), max(hi2, sz)
                         m += 1
