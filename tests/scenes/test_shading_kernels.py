@@ -107,7 +107,7 @@ def test_kernels_match_the_numpy_reference_on_random_scenes(seed):
 def test_texture_and_hash_primitives_match_numpy():
     rng = np.random.default_rng(7)
     q = rng.uniform(-1000, 1000, (300, 2)).astype(np.float32)
-    tex2 = shading._texture2()
+    tex2 = shading._texture2_u8()
     got2 = np.array([shading._nb_tex2(tex2, x, y) for x, y in q])
     np.testing.assert_allclose(got2, shading.texture2(q), atol=2e-3)
     p = rng.uniform(-200, 200, (300, 3)).astype(np.float32)
@@ -119,6 +119,15 @@ def test_texture_and_hash_primitives_match_numpy():
     got = np.array([shading._nb_hash01(np.int64(i) & 0xFFFFFFFF, np.int64(i) >> 32, 1, 0x51A3) for i in ids],
                    np.float32)
     assert got.tobytes() == want.tobytes()
+
+
+def test_kernel_textures_are_the_baked_8_bit_levels():
+    """The kernels' uint8 textures hold exactly the baked values (which are k / 255)."""
+    tex2, tex3 = shading._texture2(), shading._bake((64, 64, 64), ((16, 8, 4), (2, 1), (8, 4), (8, 4)), 0x3D)
+    for grid, kernel in ((tex2, shading._texture2_u8()), (tex3.transpose(2, 1, 0, 3), shading._texture3_zyx())):
+        assert kernel.dtype == np.uint8 and kernel.shape == grid.shape and not kernel.flags.writeable
+        assert (kernel.astype(np.float32) / np.float32(255.0)).tobytes() == np.ascontiguousarray(grid).tobytes()
+        assert 40 < len(np.unique(kernel)) and kernel.min() < 64 and kernel.max() > 191  # the noise spans the range
 
 
 def test_exact_trilinear_lookup_in_the_kernels():
