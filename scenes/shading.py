@@ -21,10 +21,10 @@ The model, per pixel, in linear RGB (radiance relative to a white Lambertian sur
 
 Textures depend only on world position, UV and instance id, never on a random stream: a surface looks
 the same from every viewpoint (as multi-view reconstruction needs) and frames are reproducible. The
-noise is baked once into small periodic textures (value noise with an integer hash). A camera frame
-in full mode is shaded by fused per-pixel numba kernels (bilinear/trilinear lookups in the baked
-arrays, then light, haze and tone map straight into the uint8 image; see "fused per-pixel kernels"
-below); the numpy path (lookups through ``cv2.remap``) is the reference they are tested against and
+noise is baked once into small periodic textures (value noise with an integer hash), stored at 8-bit
+levels like a texture map. A camera frame in full mode is shaded by fused per-pixel numba kernels
+(bilinear/trilinear lookups in the baked arrays, then light, haze and tone map straight into the
+uint8 image; see "fused per-pixel kernels" below); the numpy path (lookups through ``cv2.remap``) is the reference they are tested against and
 serves the public per-array functions (:func:`texture2`, :func:`textured_albedo`, ...).
 """
 
@@ -977,24 +977,25 @@ def _nb_hash01(ix, iy, iz, seed):
 # shading runs after Open3D's casts have filled the caches, and the 8-bit textures made it a fifth
 # faster there (14.1 -> 11.1 ms at 640 x 480), for the same texture values.
 @numba.njit(cache=True, nogil=True, inline="always")
-def _f(v):
+def _nb_u8(v):
+    """A uint8 texel level as float32 (0 to 255)."""
     return np.float32(v)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _nb_lerp2(tex, y0, y1, x0, x1, c, gx, fx, gy, fy):
     """Channel c of the bilinear blend of uint8 texels (y0|y1, x0|x1) with weights (gy|fy, gx|fx), in [0, 1]."""
-    return ((_f(tex[y0, x0, c]) * gx + _f(tex[y0, x1, c]) * fx) * gy
-            + (_f(tex[y1, x0, c]) * gx + _f(tex[y1, x1, c]) * fx) * fy) * np.float32(1.0 / 255.0)
+    return ((_nb_u8(tex[y0, x0, c]) * gx + _nb_u8(tex[y0, x1, c]) * fx) * gy
+            + (_nb_u8(tex[y1, x0, c]) * gx + _nb_u8(tex[y1, x1, c]) * fx) * fy) * np.float32(1.0 / 255.0)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _nb_lerp3(tex, z0, z1, y0, y1, x0, x1, c, gx, fx, gy, fy, gz, fz):
     """Channel c of the trilinear blend of uint8 texels (z0|z1, y0|y1, x0|x1), in :func:`_nb_lerp2`'s order."""
-    near = (_f(tex[z0, y0, x0, c]) * gx + _f(tex[z0, y0, x1, c]) * fx) * gy + (
-        _f(tex[z0, y1, x0, c]) * gx + _f(tex[z0, y1, x1, c]) * fx) * fy
-    far = (_f(tex[z1, y0, x0, c]) * gx + _f(tex[z1, y0, x1, c]) * fx) * gy + (
-        _f(tex[z1, y1, x0, c]) * gx + _f(tex[z1, y1, x1, c]) * fx) * fy
+    near = (_nb_u8(tex[z0, y0, x0, c]) * gx + _nb_u8(tex[z0, y0, x1, c]) * fx) * gy + (
+        _nb_u8(tex[z0, y1, x0, c]) * gx + _nb_u8(tex[z0, y1, x1, c]) * fx) * fy
+    far = (_nb_u8(tex[z1, y0, x0, c]) * gx + _nb_u8(tex[z1, y0, x1, c]) * fx) * gy + (
+        _nb_u8(tex[z1, y1, x0, c]) * gx + _nb_u8(tex[z1, y1, x1, c]) * fx) * fy
     return (near * gz + far * fz) * np.float32(1.0 / 255.0)
 
 
