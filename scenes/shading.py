@@ -24,8 +24,9 @@ the same from every viewpoint (as multi-view reconstruction needs) and frames ar
 noise is baked once into small periodic textures (value noise with an integer hash), stored at 8-bit
 levels like a texture map. A camera frame in full mode is shaded by fused per-pixel numba kernels
 (bilinear/trilinear lookups in the baked arrays, then light, haze and tone map straight into the
-uint8 image; see "fused per-pixel kernels" below); the numpy path (lookups through ``cv2.remap``) is the reference they are tested against and
-serves the public per-array functions (:func:`texture2`, :func:`textured_albedo`, ...).
+uint8 image; see "fused per-pixel kernels" below); the numpy path (lookups through ``cv2.remap``)
+is the reference they are tested against and serves the public per-array functions
+(:func:`texture2`, :func:`textured_albedo`, ...).
 """
 
 from __future__ import annotations
