@@ -673,13 +673,9 @@ def _air_lut_planar(sun: tuple[float, float, float]) -> np.ndarray:
     return lut
 
 
-def _air_lut(lighting: Lighting) -> np.ndarray:
-    """Sky colour 2 deg above the horizon tabulated over the cosine to the sun (1024, 3)."""
-    return _air_lut_cached(lighting.sun_direction_w)
-
-
 @functools.lru_cache(maxsize=64)
 def _air_lut_cached(sun: tuple[float, float, float]) -> np.ndarray:
+    """Sky colour 2 deg above the horizon tabulated over the cosine to the sun (1024, 3)."""
     s = np.asarray(sun)
     cos_g = np.linspace(-1.0, 1.0, 1024)
     el = math.radians(2.0)
@@ -926,11 +922,6 @@ def _render_rgb_numpy(scene, hits, idx, miss, n, materials, mat_table, material_
     lut = _tone_lut()
     exposure = _BASE_EV + lighting.exposure_ev
     return cv2.merge([lut.take(_tone_index(out[c], exposure)) for c in range(3)]).reshape(n, 3)
-
-
-def _planar(a) -> np.ndarray:
-    """(3, N) float32 from (N, 3) rows."""
-    return np.ascontiguousarray(np.asarray(a, dtype=np.float32).T)
 
 
 # ---- fused per-pixel kernels (numba) ------------------------------------------------------------
