@@ -292,9 +292,18 @@ def _texture2_u8() -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=None)
-def _texture3_atlas() -> np.ndarray:
+def _texture3() -> np.ndarray:
+    """The baked 3-D noise texture (64, 64, 64, 4) float32, indexed [x, y, z]: the one source of the
+    numpy path's atlas and the kernels' uint8 copy."""
     # channels: 0 coarse fbm (16, 8, 4 texels), 1 fine (2, 1), 2 and 3 medium (8, 4)
-    tex = _bake((_T3, _T3, _T3), ((16, 8, 4), (2, 1), (8, 4), (8, 4)), 0x3D)  # indexed [x, y, z]
+    tex = _bake((_T3, _T3, _T3), ((16, 8, 4), (2, 1), (8, 4), (8, 4)), 0x3D)
+    tex.setflags(write=False)
+    return tex
+
+
+@functools.lru_cache(maxsize=None)
+def _texture3_atlas() -> np.ndarray:
+    tex = _texture3()
     atlas = np.zeros((_T3_COLS * _T3_TILE, _T3_COLS * _T3_TILE, 4), np.float32)
     wrap = np.arange(_T3_TILE) % _T3
     for z in range(_T3):  # 64 slices, once per process
@@ -1387,7 +1396,7 @@ def _params_key(params) -> tuple:
 @functools.lru_cache(maxsize=None)
 def _texture3_zyx() -> np.ndarray:
     """The baked 3-D noise texture (64, 64, 64, 4) as uint8 levels stored [z, y, x] (x fastest), for the kernels."""
-    tex = _bake((_T3, _T3, _T3), ((16, 8, 4), (2, 1), (8, 4), (8, 4)), 0x3D)  # indexed [x, y, z]
+    tex = _texture3()  # indexed [x, y, z]
     out = np.ascontiguousarray(np.round(tex.transpose(2, 1, 0, 3) * np.float32(255.0)).astype(np.uint8))
     out.setflags(write=False)
     return out
