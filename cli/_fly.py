@@ -13,13 +13,16 @@ import click
 @click.option("--sensor", "sensors", multiple=True,
               help="Sensor preset or TOML file; repeat for a suite [default: mems-imu, generic-2d, mv-global-shutter].")
 @click.option("--guidance", type=click.Choice(["pid", "l1"]), default=None, help="Lateral guidance [default: pid].")
-@click.option("--seed", type=int, default=0, show_default=True, help="Root seed of the run.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Root seed of the run: the forest and the noise are drawn from it.")
+@click.option("--forest-seed", type=int, default=None,
+              help="Seed of the generated forest (as `uasim forest generate --seed`) [default: from --seed].")
+@click.option("--noise-seed", type=int, default=None, help="Seed of the sensor noise and wind [default: from --seed].")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.option("-o", "--output", "output", default=None, type=click.Path(file_okay=False),
               help="Report folder [default: runs/<timestamp>].")
-def fly(scene, mission, aircraft, sensors, guidance, seed, quiet, output) -> None:
+def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_seed, quiet, output) -> None:
     """Fly a mission and write summary.json, trajectory.csv, lidar_map.ply, map.png and power.png."""
-    import dataclasses
     import time
     from pathlib import Path
 
@@ -30,11 +33,9 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, quiet, output) -> Non
     if out.exists() and not out.is_dir():
         raise InputError(f"output {str(out)!r} exists and is not a directory")
     config = FlyConfig(scene=scene, mission=mission, aircraft=aircraft,
-                       sensors=tuple(sensors) if sensors else DEFAULT_SENSORS, seed=seed)
-    if guidance is not None:
-        sim = config.sim
-        config = dataclasses.replace(config, sim=dataclasses.replace(
-            sim, guidance=dataclasses.replace(sim.guidance, lateral=guidance)))
+                       sensors=tuple(sensors) if sensors else DEFAULT_SENSORS, seed=seed,
+                       forest_seed=forest_seed, noise_seed=noise_seed,
+                       sim={"guidance": {"lateral": guidance}} if guidance is not None else None)
     if out == Path("runs") / out.name:
         out.parent.mkdir(exist_ok=True)
 

@@ -18,7 +18,7 @@ collision radius, half the span by default), ``stall`` (C_L above ``cl_max``), `
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, is_dataclass
 
 import numpy as np
@@ -34,11 +34,11 @@ from flightsim.navsensors import Gnss, GnssConfig, Imu, ImuConfig, body_rates_an
 from flightsim.protocols import ClearanceQuery, RangeSensor
 from flightsim.trajectory import TRAJECTORY_COLUMNS
 from flightsim.wind import Wind, WindConfig
-from uasim.config import check_choice, check_positive, check_range
+from uasim.config import check_choice, check_positive, check_range, from_mapping
 from uasim.errors import InputError
 from uasim.frames import world_from_body
 
-__all__ = ["OUTCOMES", "FlightResult", "SimConfig", "simulate"]
+__all__ = ["OUTCOMES", "FlightResult", "SimConfig", "simulate", "sim_config_from_mapping"]
 
 OUTCOMES = ("completed", "collision", "energy_exhausted", "stall", "timeout")
 
@@ -116,6 +116,33 @@ class SimConfig:
         if self.clearance_margin_m != math.inf:
             margin = check_positive("clearance_margin_m", self.clearance_margin_m, allow_zero=True)
             object.__setattr__(self, "clearance_margin_m", margin)
+
+
+# The nested configs of a SimConfig, by field name: a mapping given for one of them builds that class.
+_SIM_PARTS = {"guidance": GuidanceConfig, "avoidance": AvoidanceConfig, "wind": WindConfig}
+
+
+def sim_config_from_mapping(data, *, source: str = "sim", base: SimConfig | None = None) -> SimConfig:
+    """A :class:`SimConfig` from plain data (a TOML table), nested tables for ``guidance``,
+    ``avoidance`` and ``wind``; keys not given keep their values in ``base`` (default: the defaults).
+
+    Unknown keys, at either level, raise InputError naming the key, where it was and the allowed keys.
+    """
+    base = SimConfig() if base is None else base
+    if not isinstance(data, Mapping):
+        raise InputError(f"{source} must be a table of SimConfig fields, got {data!r}")
+    merged = {f.name: getattr(base, f.name) for f in fields(SimConfig)}
+    allowed = sorted(merged)
+    for key, value in data.items():
+        if key not in merged:
+            raise InputError(f"unknown key {key!r} in {source}; allowed keys: {', '.join(allowed)}")
+        part = _SIM_PARTS.get(key)
+        if part is not None and isinstance(value, Mapping):
+            current = getattr(base, key)
+            value = from_mapping(part, {**{f.name: getattr(current, f.name) for f in fields(part)}, **value},
+                                 source=f"{source}.{key}")
+        merged[key] = value
+    return from_mapping(SimConfig, merged, source=source)
 
 
 @dataclass
@@ -204,6 +231,7 @@ def simulate(
     clearance: ClearanceQuery | None = None,
     config: SimConfig = SimConfig(),
     rng: np.random.Generator,
+    wind_rng: np.random.Generator | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> FlightResult:
     """Fly ``mission`` with ``aircraft`` and the given sensors; return a :class:`FlightResult`.
@@ -212,8 +240,10 @@ def simulate(
     ``loads`` anything with ``name``, ``mass_kg`` and ``power_w`` (cameras,
     :class:`~flightsim.protocols.SensorLoad`); ``nav_sensors`` IMU / GNSS configs whose
     measurements are logged. All count in the mass and the sensor power. ``clearance`` is the true
-    geometry for collision checks (``None``: nothing to hit). ``rng`` drives every random part;
-    ``progress(fraction)`` is called about once per simulated second and with 1.0 at the end.
+    geometry for collision checks (``None``: nothing to hit). ``rng`` drives the sensors (one child
+    stream per range and navigation sensor, in that order) and, unless ``wind_rng`` is given, the
+    wind turbulence (a last child); with ``wind_rng`` the wind has its own stream, so a caller can
+    hold one fixed while the other changes. ``progress(fraction)`` is called about once per simulated second and with 1.0 at the end.
 
     Raises InputError for bad inputs, among them an airspeed at or below the stall speed at the
     total mass and the start's air density.
@@ -226,6 +256,8 @@ def simulate(
         raise InputError(f"config must be a SimConfig, got {type(config).__name__}")
     if not isinstance(rng, np.random.Generator):
         raise InputError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if wind_rng is not None and not isinstance(wind_rng, np.random.Generator):
+        raise InputError(f"wind_rng must be a numpy.random.Generator or None, got {type(wind_rng).__name__}")
     range_sensors = tuple(range_sensors)
     nav_sensors = tuple(nav_sensors)
     loads = tuple(loads)
@@ -280,8 +312,10 @@ def simulate(
     max_duration = config.max_duration_s or mission.max_duration_s or (
         3.0 * mission.route_length_m() / airspeed + 120.0)
 
-    # Child generators, in a fixed order: range sensors, navigation sensors, wind.
+    # Child generators, in a fixed order: range sensors, navigation sensors, wind (unless given).
     children = rng.spawn(len(range_sensors) + len(nav_sensors) + 1)
+    if wind_rng is not None:
+        children[-1] = wind_rng
     sensor_rngs = children[: len(range_sensors)]
     nav_models = [
         (Imu(c, r) if isinstance(c, ImuConfig) else Gnss(c, r))

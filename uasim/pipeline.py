@@ -1,20 +1,26 @@
 """The composition every flight goes through: config -> forest -> scene -> sensors -> mission -> results.
 
-``uasim fly`` and any batch worker (a Monte Carlo sweep over sensor suites) call :func:`run_flight`
-with a :class:`FlyConfig`; a run is a pure function of its config, seed included, and returns plain
-data. :func:`write_flight_outputs` turns a result into the report folder.
+``uasim fly`` and every sweep worker call :func:`run_flight` with a :class:`FlyConfig`; a run is a pure
+function of its config, seeds included, and returns plain data. :func:`write_flight_outputs` turns a
+result into the report folder and :func:`run_record` into one flat row of scalars (a sweep's results).
 
-Seeds: one ``SeedSequence(config.seed)`` spawns the child streams (forest, sensors, flight) in a fixed
-order, so a run's result does not depend on which worker or how many workers ran it.
+Seeds: the run ``seed`` spawns two child streams of ``SeedSequence(seed)``, in this order: the forest
+and the noise. Each is drawn as a 63-bit integer: ``forest_seed`` (the generated forest's own seed,
+the one ``uasim forest generate --seed`` takes and the USD file records) and ``noise_seed`` (the root of
+the sensor-noise and wind streams: ``SeedSequence(noise_seed).spawn(2)``). Either can be given
+explicitly to hold it fixed while the other changes. A run's result does not depend on which worker,
+or how many workers, ran it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import math
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,12 +32,16 @@ from uasim.errors import InputError
 
 __all__ = [
     "DEFAULT_SENSORS",
+    "MAX_SEED",
+    "RECORD_FIELDS",
     "FlightRun",
     "FlyConfig",
     "default_fly_forest",
     "default_fly_mission",
+    "derive_seed",
     "resolve_sensor",
     "run_flight",
+    "run_record",
     "write_flight_outputs",
 ]
 
@@ -39,6 +49,8 @@ __all__ = [
 DEFAULT_SENSORS = ("mems-imu", "generic-2d", "mv-global-shutter")
 NAV_TYPES = ("imu", "gnss")
 CAMERA_TYPES = ("camera", "depth_camera")
+# Seeds are stored as signed 64-bit integers (USD customLayerData, Parquet): 0 <= seed < 2**63.
+MAX_SEED = 2**63 - 1
 
 
 def default_fly_forest(seed: int = 0):
@@ -50,24 +62,96 @@ def default_fly_forest(seed: int = 0):
 
 
 def default_fly_mission():
-    """The default mission: a 200 m square waypoint loop at 10 m from and back to the origin (Fig. 4)."""
-    from flightsim.mission import Mission
+    """The default mission (``flightsim/data/missions/default.toml``, the name ``"default"``): a 200 m
+    square waypoint loop at 10 m, started from the origin heading south-east, and back (Fig. 4)."""
+    from flightsim.mission import load_mission
 
-    return Mission(
-        waypoints_m=((100.0, -100.0, 10.0), (100.0, 100.0, 10.0), (-100.0, 100.0, 10.0), (-100.0, -100.0, 10.0)),
-        start_m=(0.0, 0.0, 10.0),
-        start_heading_deg=-45.0,
-        return_to_origin=True,
-        name="default",
-    )
+    return load_mission("default")
+
+
+def _check_seed(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= int(value) <= MAX_SEED:
+        raise InputError(f"{name} must be an integer with 0 <= {name} < 2**63, got {value!r}")
+    return int(value)
+
+
+def derive_seed(seq: np.random.SeedSequence) -> int:
+    """A 63-bit integer seed drawn from ``seq`` (so it fits a signed 64-bit field)."""
+    return int(seq.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def _fields(obj) -> dict[str, Any]:
+    """A config dataclass's init fields, shallow (nested configs and tuples stay as they are)."""
+    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj) if f.init}
+
+
+def _check_overrides(label: str, value: Any) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
+        raise InputError(f"{label} must be a mapping of field names to values, got {value!r}")
+    return dict(value)
+
+
+def _override(obj, overrides: Mapping[str, Any], *, source: str):
+    """``obj`` (a frozen config dataclass) with ``overrides`` applied and validated like a file's keys."""
+    from uasim.config import from_mapping
+
+    if not overrides:
+        return obj
+    return from_mapping(type(obj), {**_fields(obj), **overrides}, source=source)
+
+
+def _mission_with(mission, overrides: Mapping[str, Any]):
+    """The mission with ``overrides`` (any Mission field, or ``altitude_m``: the z of every waypoint and
+    of the start) applied and validated."""
+    from flightsim.mission import Mission
+    from uasim.config import check_finite, from_mapping
+
+    if not overrides:
+        return mission
+    over = dict(overrides)
+    allowed = sorted([f.name for f in dataclasses.fields(Mission) if f.name != "name"] + ["altitude_m"])
+    unknown = sorted(set(over) - set(allowed))
+    if unknown:
+        raise InputError(f"unknown key {unknown[0]!r} in mission_overrides; allowed keys: {', '.join(allowed)}")
+    data = _fields(mission)
+    if "altitude_m" in over:
+        alt = check_finite("mission altitude_m", over.pop("altitude_m"))
+        points = over.get("waypoints_m", data["waypoints_m"])
+        try:
+            over["waypoints_m"] = tuple((float(p[0]), float(p[1]), alt) for p in points)
+        except (TypeError, ValueError, IndexError):
+            raise InputError(f"waypoints_m must be a list of [x_m, y_m, z_m] points, got {points!r}") from None
+        start = over.get("start_m", data["start_m"])
+        if start is not None:
+            over["start_m"] = (float(start[0]), float(start[1]), alt)
+    return from_mapping(Mission, {**data, **over}, source="mission_overrides")
 
 
 @dataclass(frozen=True)
 class FlyConfig:
-    """One flight. ``scene`` None generates ``forest``; ``mission`` None flies the default loop.
+    """One flight, checked in full when built: every name resolved, every field validated.
 
-    ``sensors`` are preset names or sensor TOML files (LIDARs, cameras, IMU, GNSS); ``aircraft`` a
-    shipped aircraft name or TOML file. ``sim`` is a :class:`flightsim.simulate.SimConfig` (None = defaults).
+    ``scene``: a USD (or OBJ/PLY/GLB) file to fly in; None generates ``forest`` (a
+    :class:`forestgen.forest.ForestConfig` or a mapping of its fields; None is the default forest).
+    ``mission``: a mission TOML file or shipped mission name (None and ``"default"`` are the default
+    loop). ``aircraft``: a shipped aircraft name or TOML file. ``sensors``: preset names or sensor TOML
+    files (LIDARs, cameras, IMU, GNSS). ``sim``: a :class:`flightsim.simulate.SimConfig` or a mapping of
+    its fields (nested tables for ``guidance``, ``avoidance``, ``wind``); None for the defaults.
+
+    Overrides change single fields without a file, validated as a file's keys would be:
+    ``sensor_overrides = {"generic-2d": {"horizontal_resolution_deg": 5.0}}`` (keyed by sensor name),
+    ``aircraft_overrides = {"battery_wh": 100.0}``, ``mission_overrides = {"airspeed_mps": 16.0,
+    "altitude_m": 15.0}`` (``altitude_m`` sets the z of every waypoint and of the start).
+
+    Seeds (module docstring): ``seed`` drives everything; ``forest_seed`` (the generated forest's own
+    seed) and ``noise_seed`` (sensor noise and wind) default to streams drawn from it and can be given
+    to hold one fixed. A ForestConfig's own ``seed`` is not used: give ``forest_seed`` instead.
+
+    The resolved parts are attributes: ``aircraft_config``, ``mission_config``, ``sensor_configs``,
+    ``forest_config`` (None with a scene), ``sim_config``, and the seeds in use, ``forest_seed_used``
+    (None with a scene) and ``noise_seed_used``.
     """
 
     scene: str | None = None
@@ -77,25 +161,176 @@ class FlyConfig:
     seed: int = 0
     forest: Any = None
     sim: Any = None
+    sensor_overrides: Mapping[str, Mapping[str, Any]] | None = None
+    aircraft_overrides: Mapping[str, Any] | None = None
+    mission_overrides: Mapping[str, Any] | None = None
+    forest_seed: int | None = None
+    noise_seed: int | None = None
+    aircraft_config: Any = field(init=False, repr=False, compare=False)
+    mission_config: Any = field(init=False, repr=False, compare=False)
+    sensor_configs: tuple = field(init=False, repr=False, compare=False)
+    forest_config: Any = field(init=False, repr=False, compare=False)
+    sim_config: Any = field(init=False, repr=False, compare=False)
+    forest_seed_used: int | None = field(init=False, repr=False, compare=False)
+    noise_seed_used: int = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise InputError(f"seed must be an integer >= 0, got {self.seed!r}")
-        object.__setattr__(self, "sensors", tuple(self.sensors))
-        if self.scene is None and self.forest is None:
-            object.__setattr__(self, "forest", default_fly_forest(int(self.seed)))
-        if self.sim is None:
-            from flightsim.simulate import SimConfig
+        from flightsim.aircraft import load_aircraft
+        from flightsim.atmosphere import density_scalar_kg_m3
+        from flightsim.mission import load_mission
+        from flightsim.simulate import SimConfig, sim_config_from_mapping
+        from forestgen.forest import ForestConfig
+        from uasim.config import from_mapping
 
-            object.__setattr__(self, "sim", SimConfig())
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
+        seed = _check_seed("seed", self.seed)
+        set_("seed", seed)
+        forest_child, noise_child = np.random.SeedSequence(seed).spawn(2)
+        for name in ("sensor_overrides", "aircraft_overrides", "mission_overrides"):
+            set_(name, _check_overrides(name, getattr(self, name)))
+        for name, value in self.sensor_overrides.items():  # the names are checked against the suite below
+            if not isinstance(value, Mapping):
+                raise InputError(f"sensor_overrides[{name!r}] must be a mapping of field names to values, got {value!r}")
+
+        # Where to fly: a scene file, or a generated forest.
+        if self.scene is not None:
+            if self.forest is not None:
+                raise InputError("give a scene or a forest to generate, not both")
+            if self.forest_seed is not None:
+                raise InputError(f"forest_seed applies to generated forests; this run flies the scene {str(self.scene)!r}")
+            if not Path(self.scene).is_file():
+                raise InputError(f"scene file {str(self.scene)!r} does not exist")
+            set_("forest_config", None)
+        else:
+            forest = self.forest
+            if forest is None:
+                forest = default_fly_forest()
+            elif isinstance(forest, Mapping):
+                if "seed" in forest:
+                    raise InputError("the forest's seed is drawn from the run seed; give forest_seed instead of forest.seed")
+                forest = from_mapping(ForestConfig, forest, source="forest")
+            elif not isinstance(forest, ForestConfig):
+                raise InputError(f"forest must be a ForestConfig or a mapping of its fields, got {type(forest).__name__}")
+            elif forest.seed != 0:
+                raise InputError(
+                    f"the forest's seed is drawn from the run seed; give forest_seed={forest.seed} to fly that forest"
+                )
+            forest_seed = derive_seed(forest_child) if self.forest_seed is None else _check_seed("forest_seed", self.forest_seed)
+            set_("forest_config", dataclasses.replace(forest, seed=forest_seed))
+        set_("forest_seed_used", None if self.forest_config is None else self.forest_config.seed)
+        set_("noise_seed_used",
+             derive_seed(noise_child) if self.noise_seed is None else _check_seed("noise_seed", self.noise_seed))
+
+        if self.sim is None:
+            sim = SimConfig()
+        elif isinstance(self.sim, SimConfig):
+            sim = self.sim
+        elif isinstance(self.sim, Mapping):
+            sim = sim_config_from_mapping(self.sim, source="sim")
+        else:
+            raise InputError(f"sim must be a SimConfig or a mapping of its fields, got {type(self.sim).__name__}")
+        set_("sim_config", sim)
+
+        aircraft = _override(load_aircraft(self.aircraft), self.aircraft_overrides, source="aircraft_overrides")
+        set_("aircraft_config", aircraft)
+        mission = load_mission("default" if self.mission is None else self.mission)
+        mission = _mission_with(mission, self.mission_overrides)
+        set_("mission_config", mission)
+
+        if isinstance(self.sensors, (str, bytes)) or not all(isinstance(s, str) for s in self.sensors):
+            raise InputError(f"sensors must be a list of preset names or sensor files, got {self.sensors!r}")
+        set_("sensors", tuple(self.sensors))
+        configs = [resolve_sensor(s) for s in self.sensors]
+        names = [c.name for c in configs]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise InputError(f"sensor name {dupes[0]!r} is used twice; give each sensor file its own name")
+        unknown = sorted(set(self.sensor_overrides) - set(names))
+        if unknown:
+            raise InputError(f"sensor_overrides names {unknown[0]!r}, which is not in the suite; sensors: {', '.join(names)}")
+        resolved = []
+        for c in configs:
+            over = dict(self.sensor_overrides.get(c.name, {}))
+            if "name" in over or "type" in over:
+                raise InputError(f"sensor_overrides[{c.name!r}] cannot change 'name' or 'type'")
+            resolved.append(_override(c, over, source=f"sensor_overrides[{c.name!r}]"))
+        set_("sensor_configs", tuple(resolved))
+
+        # What can be checked before the flight: the route inside a generated forest, and the stall
+        # speed at the suite's total mass (a scene's bounds are checked once it is loaded).
+        if self.forest_config is not None:
+            mission.check_inside(self.forest_config.bounds_m)
+        airspeed = mission.airspeed_mps if mission.airspeed_mps is not None else aircraft.airspeed_mps
+        total = self.total_mass_kg
+        rho = density_scalar_kg_m3(sim.site_altitude_m + mission.origin_m[2])
+        v_stall = aircraft.stall_speed_mps(total, rho)
+        if airspeed <= v_stall:
+            raise InputError(
+                f"airspeed_mps {airspeed!r} is below the stall speed {v_stall:.2f} m/s of aircraft "
+                f"{aircraft.name!r} at total mass {total:.3f} kg (sensors included) and air density "
+                f"{rho:.3f} kg/m^3; choose airspeed_mps > {v_stall:.2f}"
+            )
+
+    # -- what is known before any flight ---------------------------------------------------------
+    @property
+    def sensor_mass_kg(self) -> float:
+        """Mass of the whole sensor suite, kg."""
+        return float(sum(float(c.mass_kg) for c in self.sensor_configs))
+
+    @property
+    def sensor_power_w(self) -> float:
+        """Electrical power of the whole sensor suite, W."""
+        return float(sum(float(c.power_w) for c in self.sensor_configs))
+
+    @property
+    def total_mass_kg(self) -> float:
+        """Take-off mass: the aircraft plus the sensor suite, kg."""
+        return float(self.aircraft_config.mass_kg) + self.sensor_mass_kg
+
+    def canonical(self) -> dict[str, Any]:
+        """Every resolved value that defines the flight except its seeds, as plain JSON data.
+
+        Two configs with the same canonical form fly the same flight for the same seeds, however they
+        were written (a preset name or its file, an override or an edited file).
+        """
+        forest = None
+        if self.forest_config is not None:
+            forest = {k: v for k, v in self.forest_config.to_dict().items() if k != "seed"}
+        return _plain({
+            "scene": None if self.scene is None else str(Path(self.scene).resolve()),
+            "forest": forest,
+            "mission": _fields(self.mission_config),
+            "aircraft": _fields(self.aircraft_config),
+            "sensors": [{"class": type(c).__name__, **_fields(c)} for c in self.sensor_configs],
+            "sim": dataclasses.asdict(self.sim_config),
+        })
+
+    def case_id(self) -> str:
+        """A short hash of :meth:`canonical` (16 hex digits): the same for every replicate of a design point."""
+        text = json.dumps(self.canonical(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _plain(value):
+    """Nested dataclasses, tuples and numpy scalars as JSON-ready lists, dicts and numbers."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {k: _plain(v) for k, v in dataclasses.asdict(value).items()}
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
 
 
 def resolve_sensor(name_or_path: str):
     """A sensor preset name or TOML file -> its config (scenes' LIDAR/camera or flightsim's IMU/GNSS)."""
     from flightsim.navsensors import list_presets as nav_presets
     from flightsim.navsensors import load_nav_sensor
-    from scenes.sensors import list_presets as scene_presets
-    from scenes.sensors import load_sensor
+    from scenes.sensors import load_sensor, preset_names
     from uasim.config import load_toml
 
     path = Path(name_or_path)
@@ -107,7 +342,7 @@ def resolve_sensor(name_or_path: str):
     nav_names = [c.name for c in nav_presets()]
     if name_or_path in nav_names:
         return load_nav_sensor(name_or_path)
-    scene_names = [c.name for c in scene_presets()]
+    scene_names = preset_names()
     if name_or_path in scene_names:
         return load_sensor(name_or_path)
     raise InputError(
@@ -199,22 +434,13 @@ def _map_statistics(table, trajectory: dict[str, np.ndarray], hits_w: np.ndarray
 
 
 def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = None) -> FlightRun:
-    """Fly ``config``: build or load the scene, resolve the sensors, simulate, and summarise."""
-    from flightsim.aircraft import load_aircraft
-    from flightsim.mission import load_mission
+    """Fly ``config``: build or load the scene, place the sensors, simulate, and summarise."""
     from forestgen.forest import generate_forest
     from forestgen.usd import write_usd
     from scenes.loading import load_scene
 
-    _forest_seq, _sensor_seq, flight_seq = np.random.SeedSequence(int(config.seed)).spawn(3)
-    aircraft = load_aircraft(config.aircraft)
-    mission = load_mission(config.mission) if config.mission is not None else default_fly_mission()
-    sensor_configs = [resolve_sensor(s) for s in config.sensors]
-    names = [c.name for c in sensor_configs]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise InputError(f"sensor name {dupes[0]!r} is used twice; give each sensor file its own name")
-
+    if not isinstance(config, FlyConfig):
+        raise InputError(f"config must be a FlyConfig, got {type(config).__name__}")
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="uasim-forest-") as tmp:
         forest_bytes = None
@@ -222,11 +448,11 @@ def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = 
             scene = load_scene(config.scene)
         else:
             generated = Path(tmp) / "forest.usdc"
-            write_usd(generate_forest(config.forest), generated)
+            write_usd(generate_forest(config.forest_config), generated)
             forest_bytes = generated.read_bytes()
             scene = load_scene(generated)
         setup_s = time.perf_counter() - t0
-        run = _fly(config, aircraft, mission, sensor_configs, scene, forest_bytes, flight_seq, progress)
+        run = _fly(config, scene, forest_bytes, progress)
     run.timings_s["setup"] = setup_s
     return run
 
@@ -246,11 +472,12 @@ def _prepare_scene(scene, mission, aircraft, range_sensors) -> bool:
     return scene.prepare(mission.path_points_m(), reach_m + stray_m)
 
 
-def _fly(config, aircraft, mission, sensor_configs, scene, forest_bytes, flight_seq, progress) -> FlightRun:
+def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
     from flightsim.protocols import SensorLoad
     from flightsim.simulate import simulate
     from scenes.lidar import LidarConfig, LidarRangeSensor
 
+    aircraft, mission, sensor_configs = config.aircraft_config, config.mission_config, config.sensor_configs
     mission.check_inside(scene.bounds_m)
 
     range_sensors, loads, nav = [], [], []
@@ -262,13 +489,14 @@ def _fly(config, aircraft, mission, sensor_configs, scene, forest_bytes, flight_
         else:
             loads.append(SensorLoad(name=c.name, mass_kg=c.mass_kg, power_w=c.power_w, type=c.type))
 
-    rng = np.random.default_rng(flight_seq)
+    sensor_seq, wind_seq = np.random.SeedSequence(config.noise_seed_used).spawn(2)
     t0 = time.perf_counter()
     _prepare_scene(scene, mission, aircraft, range_sensors)
     prepare_s = time.perf_counter() - t0
     result = simulate(
         aircraft, mission, range_sensors=range_sensors, loads=loads, nav_sensors=nav, clearance=scene,
-        config=config.sim, rng=rng, progress=progress,
+        config=config.sim_config, rng=np.random.default_rng(sensor_seq), wind_rng=np.random.default_rng(wind_seq),
+        progress=progress,
     )
     flight_s = time.perf_counter() - t0
     range_m = max((s.range_max_m for s in range_sensors), default=0.0)
@@ -279,11 +507,13 @@ def _fly(config, aircraft, mission, sensor_configs, scene, forest_bytes, flight_
         {"name": c.name, "type": c.type, "mass_kg": float(c.mass_kg), "power_w": float(c.power_w)}
         for c in sensor_configs
     ]
-    summary["site_altitude_m"] = float(config.sim.site_altitude_m)
+    summary["site_altitude_m"] = float(config.sim_config.site_altitude_m)
     summary["seed"] = int(config.seed)
+    summary["forest_seed"] = config.forest_seed_used
+    summary["noise_seed"] = int(config.noise_seed_used)
     summary["scene"] = str(config.scene) if config.scene is not None else "generated"
     if config.scene is None:
-        summary["forest"] = config.forest.to_dict()
+        summary["forest"] = config.forest_config.to_dict()
     summary["mission"] = {"name": mission.name, "waypoints_m": [list(p) for p in mission.waypoints_m],
                           "start_m": list(mission.origin_m), "return_to_origin": mission.return_to_origin}
     summary["versions"] = _versions()
@@ -301,6 +531,83 @@ def _fly(config, aircraft, mission, sensor_configs, scene, forest_bytes, flight_
         nav_log=dict(result.nav_log),
         timings_s={"flight": flight_s, "prepare": prepare_s},
     )
+
+
+# The flat record of one run (run_record), in column order, with what each holds.
+RECORD_FIELDS: dict[str, str] = {
+    "outcome": "completed | collision | energy_exhausted | stall | timeout",
+    "waypoints_reached": "targets reached, the return to the start included",
+    "waypoints_total": "targets of the route",
+    "energy_used_j": "on-board energy used, J",
+    "sensor_energy_j": "energy the sensor suite used, J",
+    "energy_per_km_j": "energy_used_j per km flown, J/km (NaN if nothing was flown)",
+    "distance_m": "3-D path length flown, m",
+    "duration_s": "flight time, s",
+    "mean_power_w": "energy_used_j / duration_s, W",
+    "endurance_s": "usable battery energy (above the reserve) / mean_power_w, s",
+    "range_km": "endurance_s at the mean ground speed flown, km",
+    "avoidance_maneuvers": "avoidance manoeuvres started",
+    "maneuvers_per_km": "avoidance_maneuvers per km flown",
+    "min_clearance_m": "smallest true clearance met, m (inf with nothing to hit)",
+    "map_detected_fraction": "share of the trees within sensor range of the path the LIDAR hit (NaN: none in range)",
+    "trees_in_range": "trees within sensor range of the flown path",
+    "trees_detected": "of those, trees with at least one LIDAR hit",
+    "lidar_hits": "LIDAR returns in the map",
+    "total_mass_kg": "take-off mass, sensors included, kg",
+    "sensor_mass_kg": "mass of the sensor suite, kg",
+    "sensor_power_w": "power of the sensor suite, W",
+    "seed": "the run seed",
+    "forest_seed": "the generated forest's seed (-1 for a scene file)",
+    "noise_seed": "the root seed of the sensor noise and wind",
+}
+
+
+def run_record(run: FlightRun) -> dict[str, Any]:
+    """One flat row of scalars (Python int, float, str) for a flight: the keys of :data:`RECORD_FIELDS`.
+
+    Ratios with a zero denominator are NaN, never None, so a table of records has one numeric type
+    per column.
+    """
+    s = run.summary
+    nan = float("nan")
+    km = float(s["distance_m"]) / 1000.0
+    duration = float(s["duration_s"])
+    used = float(s["energy_used_j"])
+    mean_power = used / duration if duration > 0 else nan
+    aircraft = s["aircraft"]
+    usable_j = float(aircraft["battery_wh"]) * 3600.0 * (1.0 - float(aircraft["reserve_fraction"]))
+    endurance = usable_j / mean_power if mean_power > 0 else nan
+    ground_speed = float(s["distance_m"]) / duration if duration > 0 else nan
+    m = s["map"]
+    frac = m.get("fraction_detected")
+    clearance = s["min_clearance_m"]
+    record = {
+        "outcome": str(s["outcome"]),
+        "waypoints_reached": int(s["waypoints_reached"]),
+        "waypoints_total": int(s["waypoints_total"]),
+        "energy_used_j": used,
+        "sensor_energy_j": float(s["sensor_energy_j"]),
+        "energy_per_km_j": used / km if km > 0 else nan,
+        "distance_m": float(s["distance_m"]),
+        "duration_s": duration,
+        "mean_power_w": mean_power,
+        "endurance_s": endurance,
+        "range_km": endurance * ground_speed / 1000.0,
+        "avoidance_maneuvers": int(s["avoidance_maneuvers"]),
+        "maneuvers_per_km": int(s["avoidance_maneuvers"]) / km if km > 0 else nan,
+        "min_clearance_m": float("inf") if clearance is None else float(clearance),
+        "map_detected_fraction": nan if frac is None else float(frac),
+        "trees_in_range": int(m.get("trees_in_range", 0)),
+        "trees_detected": int(m.get("trees_detected", 0)),
+        "lidar_hits": int(len(run.lidar_hits_w)),
+        "total_mass_kg": float(s["total_mass_kg"]),
+        "sensor_mass_kg": float(sum(float(x["mass_kg"]) for x in s["sensors"])),
+        "sensor_power_w": float(s["sensor_power_w"]),
+        "seed": int(s["seed"]),
+        "forest_seed": -1 if s.get("forest_seed") is None else int(s["forest_seed"]),
+        "noise_seed": int(s["noise_seed"]),
+    }
+    return record
 
 
 def _versions() -> dict[str, str]:

@@ -36,11 +36,14 @@ def test_explicit_start_flies_every_waypoint_and_returns_to_it():
     np.testing.assert_array_equal(no_return.route_m(), [[10, 0, 5]])
 
 
-def test_shipped_missions_load_and_default_matches_its_file():
+def test_shipped_missions_load_and_default_is_the_square_flown_from_the_origin():
     assert {"default", "survey"} <= set(list_missions())
     shipped = load_mission("default")
     built = default_mission()
-    assert shipped.waypoints_m == built.waypoints_m
+    # The same 200 m square as default_mission(), entered from the origin at its south-east corner.
+    assert sorted(shipped.waypoints_m) == sorted(built.waypoints_m)
+    assert shipped.start_m == (0.0, 0.0, 10.0) and shipped.start_heading_deg == -45.0
+    assert shipped.route_m()[0].tolist() == [100.0, -100.0, 10.0] and shipped.route_m()[-1].tolist() == [0, 0, 10]
     assert shipped.return_to_origin and shipped.acceptance_radius_m == built.acceptance_radius_m
     survey = load_mission("survey")
     assert len(survey.waypoints_m) == 6  # 200 m wide at 80 m spacing: 3 lines of 2 end points

@@ -21,8 +21,8 @@ CSV_HEADER = "t_s,x_m,y_m,z_m,psi_rad,phi_rad,gamma_rad,v_mps,power_w,sensor_pow
 
 
 def _small(seed=0, **kw):
-    forest = ForestConfig(size_m=(400.0, 400.0), density_per_m2=0.001, clearing_radius_m=25.0, seed=seed)
-    return FlyConfig(forest=forest, seed=seed, **kw)
+    forest = ForestConfig(size_m=(400.0, 400.0), density_per_m2=0.001, clearing_radius_m=25.0)
+    return FlyConfig(forest=forest, forest_seed=seed, seed=seed, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -97,8 +97,10 @@ def test_bad_inputs_name_the_value(tmp_path):
     far.write_text("waypoints = [[0, 0, 10], [5000, 0, 10]]\n")
     with pytest.raises(InputError, match=r"waypoint 2 \(5000.0, 0.0, 10.0\) is outside the scene bounds"):
         run_flight(_small(mission=str(far)))
-    with pytest.raises(InputError, match="seed must be an integer >= 0"):
+    with pytest.raises(InputError, match=r"seed must be an integer with 0 <= seed < 2\*\*63, got -3"):
         FlyConfig(seed=-3)
+    with pytest.raises(InputError, match=r"seed must be an integer with 0 <= seed < 2\*\*63"):
+        FlyConfig(seed=2**63)
 
 
 def test_fly_cli_writes_the_report(run_cli, tmp_path):
