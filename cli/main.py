@@ -49,6 +49,7 @@ class LazyGroup(click.Group):
         "render": ("cli._render:render", "Render LIDAR scans and camera frames in a scene."),
         "sensors": ("cli._sensors:sensors", "List sensor presets."),
         "fly": ("cli._fly:fly", "Fly an aircraft with a sensor suite through a forest."),
+        "sweep": ("cli._sweep:sweep", "Monte Carlo sweeps over sensor suites, aircraft, missions and forests."),
     },
 )
 @click.version_option(__version__, prog_name="uasim")

@@ -1071,7 +1071,7 @@ class Scene:
     (class_id -> name), ``materials`` (material_id -> Material), ``bounds_m`` (xmin, ymin, zmin, xmax,
     ymax, zmax) of all geometry, ``tree_table`` (a forestgen TreeTable for a forestgen file, else
     None), ``instance_names`` (instance id -> prim path or ``"tree 17"``), ``nthreads`` (Open3D
-    threads, 0 = all; results do not depend on it).
+    threads, 0 = all, default :func:`uasim.threads.open3d_threads`; results do not depend on it).
     """
 
     def __init__(
@@ -1088,6 +1088,7 @@ class Scene:
         tile_cache_triangles: int = 6_000_000,
     ):
         from uasim.config import check_positive
+        from uasim.threads import open3d_threads
 
         self.lod_distance_m = check_positive("lod_distance_m", lod_distance_m, allow_zero=True)
         self.tile_size_m = check_positive("tile_size_m", tile_size_m)
@@ -1095,7 +1096,7 @@ class Scene:
         self.class_names = list(class_names)
         self.materials = list(materials)
         self.tree_table = tree_table
-        self.nthreads = 0
+        self.nthreads = open3d_threads()
         self._layers = [_Tiling(layer, self.tile_size_m) for layer in layers]
         self.instance_names = _InstanceNames(instance_names or {}, [t.layer for t in self._layers])
 

@@ -42,6 +42,7 @@ __all__ = [
     "resolve_sensor",
     "run_flight",
     "run_record",
+    "seed_streams",
     "write_flight_outputs",
 ]
 
@@ -78,6 +79,12 @@ def _check_seed(name: str, value: Any) -> int:
 def derive_seed(seq: np.random.SeedSequence) -> int:
     """A 63-bit integer seed drawn from ``seq`` (so it fits a signed 64-bit field)."""
     return int(seq.generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+def seed_streams(seed: int) -> tuple[int, int]:
+    """(forest_seed, noise_seed) that the run seed ``seed`` flies when neither is given."""
+    forest_child, noise_child = np.random.SeedSequence(_check_seed("seed", seed)).spawn(2)
+    return derive_seed(forest_child), derive_seed(noise_child)
 
 
 def _fields(obj) -> dict[str, Any]:
@@ -134,7 +141,8 @@ class FlyConfig:
     """One flight, checked in full when built: every name resolved, every field validated.
 
     ``scene``: a USD (or OBJ/PLY/GLB) file to fly in; None generates ``forest`` (a
-    :class:`forestgen.forest.ForestConfig` or a mapping of its fields; None is the default forest).
+    :class:`forestgen.forest.ForestConfig`, or a mapping of the fields that differ from the default
+    forest's; None is the default forest).
     ``mission``: a mission TOML file or shipped mission name (None and ``"default"`` are the default
     loop). ``aircraft``: a shipped aircraft name or TOML file. ``sensors``: preset names or sensor TOML
     files (LIDARs, cameras, IMU, GNSS). ``sim``: a :class:`flightsim.simulate.SimConfig` or a mapping of
@@ -185,7 +193,7 @@ class FlyConfig:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         seed = _check_seed("seed", self.seed)
         set_("seed", seed)
-        forest_child, noise_child = np.random.SeedSequence(seed).spawn(2)
+        forest_default, noise_default = seed_streams(seed)
         for name in ("sensor_overrides", "aircraft_overrides", "mission_overrides"):
             set_(name, _check_overrides(name, getattr(self, name)))
         for name, value in self.sensor_overrides.items():  # the names are checked against the suite below
@@ -208,18 +216,18 @@ class FlyConfig:
             elif isinstance(forest, Mapping):
                 if "seed" in forest:
                     raise InputError("the forest's seed is drawn from the run seed; give forest_seed instead of forest.seed")
-                forest = from_mapping(ForestConfig, forest, source="forest")
+                forest = from_mapping(ForestConfig, {**_fields(default_fly_forest()), **forest}, source="forest")
             elif not isinstance(forest, ForestConfig):
                 raise InputError(f"forest must be a ForestConfig or a mapping of its fields, got {type(forest).__name__}")
             elif forest.seed != 0:
                 raise InputError(
                     f"the forest's seed is drawn from the run seed; give forest_seed={forest.seed} to fly that forest"
                 )
-            forest_seed = derive_seed(forest_child) if self.forest_seed is None else _check_seed("forest_seed", self.forest_seed)
+            forest_seed = forest_default if self.forest_seed is None else _check_seed("forest_seed", self.forest_seed)
             set_("forest_config", dataclasses.replace(forest, seed=forest_seed))
         set_("forest_seed_used", None if self.forest_config is None else self.forest_config.seed)
         set_("noise_seed_used",
-             derive_seed(noise_child) if self.noise_seed is None else _check_seed("noise_seed", self.noise_seed))
+             noise_default if self.noise_seed is None else _check_seed("noise_seed", self.noise_seed))
 
         if self.sim is None:
             sim = SimConfig()
@@ -270,6 +278,27 @@ class FlyConfig:
                 f"{aircraft.name!r} at total mass {total:.3f} kg (sensors included) and air density "
                 f"{rho:.3f} kg/m^3; choose airspeed_mps > {v_stall:.2f}"
             )
+
+    def with_seeds(self, seed: int, *, forest_seed: int | None = None, noise_seed: int | None = None) -> FlyConfig:
+        """This flight with other seeds, without resolving its names and files again (a sweep builds
+        each design point once and sends it to workers that may not see the same files)."""
+        import copy
+
+        seed = _check_seed("seed", seed)
+        forest_default, noise_default = seed_streams(seed)
+        out = copy.copy(self)
+        set_ = lambda k, v: object.__setattr__(out, k, v)  # noqa: E731 (frozen dataclass)
+        set_("seed", seed)
+        set_("forest_seed", None if forest_seed is None else _check_seed("forest_seed", forest_seed))
+        set_("noise_seed", None if noise_seed is None else _check_seed("noise_seed", noise_seed))
+        if self.forest_config is not None:
+            used = forest_default if forest_seed is None else out.forest_seed
+            set_("forest_config", dataclasses.replace(self.forest_config, seed=used))
+            set_("forest_seed_used", used)
+        elif forest_seed is not None:
+            raise InputError(f"forest_seed applies to generated forests; this run flies the scene {str(self.scene)!r}")
+        set_("noise_seed_used", noise_default if noise_seed is None else out.noise_seed)
+        return out
 
     # -- what is known before any flight ---------------------------------------------------------
     @property

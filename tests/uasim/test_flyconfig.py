@@ -8,7 +8,7 @@ import pytest
 
 from forestgen.forest import ForestConfig
 from uasim.errors import InputError
-from uasim.pipeline import RECORD_FIELDS, FlyConfig, default_fly_mission, run_flight, run_record
+from uasim.pipeline import RECORD_FIELDS, FlyConfig, default_fly_mission, run_flight, run_record, seed_streams
 
 SMALL_FOREST = {"size_m": (300.0, 300.0), "density_per_m2": 0.001, "clearing_radius_m": 25.0}
 # One short leg from the origin, so a flight takes a fraction of a second.
@@ -90,8 +90,14 @@ def test_run_seed_drives_the_forest_and_the_noise_through_their_own_streams():
         FlyConfig(forest={"seed": 5})
     held = FlyConfig(seed=7, forest_seed=a.forest_seed_used)
     assert held.forest_config == a.forest_config and held.noise_seed_used != a.noise_seed_used
-    # replace() re-derives the streams from the new seed (the resolved seeds are not init fields).
+    # replace() re-derives the streams from the new seed (the resolved seeds are not init fields), and
+    # with_seeds() gives the same without resolving names and files again.
     assert dataclasses.replace(a, seed=2).forest_config == b.forest_config
+    for kw in ({}, {"forest_seed": 5}, {"noise_seed": 6}, {"forest_seed": 5, "noise_seed": 6}):
+        fresh, copied = FlyConfig(seed=9, **kw), a.with_seeds(9, **kw)
+        assert (copied.forest_config, copied.forest_seed_used, copied.noise_seed_used) == (
+            fresh.forest_config, fresh.forest_seed_used, fresh.noise_seed_used)
+    assert seed_streams(7) == (FlyConfig(seed=7).forest_seed_used, FlyConfig(seed=7).noise_seed_used)
 
 
 def test_forest_and_noise_can_each_be_held_fixed_while_the_other_changes():

@@ -1,0 +1,138 @@
+"""``uasim sweep``: Monte Carlo trade studies over sensor suites, aircraft, missions and forests."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.group()
+def sweep() -> None:
+    """Monte Carlo sweeps: plan, run (locally or on a Dask cluster), report, replay one run."""
+
+
+def _print_plan(plan) -> None:
+    spec = plan.spec
+    click.echo(f"sweep          {spec.name} ({spec.design}, root_seed {spec.root_seed}, hold {spec.hold})")
+    click.echo(f"design points  {len(plan.points)}")
+    click.echo(f"replicates     {spec.replicates}")
+    click.echo(f"runs           {len(plan.runs)}")
+    for f in spec.factors:
+        what = (", ".join(map(str, f.levels)) if f.levels is not None
+                else f"range [{f.range[0]:g}, {f.range[1]:g}] ({f.scale})")
+        click.echo(f"factor         {f.path}: {what}")
+
+
+@sweep.command()
+@click.argument("sweep_file", metavar="SWEEP.toml", type=click.Path(dir_okay=False))
+def plan(sweep_file) -> None:
+    """Check SWEEP.toml and print its design points and number of runs, without flying."""
+    from uasim.sweep.design import build_plan
+    from uasim.sweep.spec import load_sweep
+
+    _print_plan(build_plan(load_sweep(sweep_file)))
+
+
+@sweep.command()
+@click.argument("sweep_file", metavar="SWEEP.toml", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "output", required=True, type=click.Path(file_okay=False),
+              help="Sweep folder (created; an existing folder of the same sweep is resumed).")
+@click.option("--workers", type=int, default=None, help="Local worker processes [default: one per core].")
+@click.option("--scheduler", default=None, help="Address of an existing Dask scheduler (tcp://host:8786).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def run(sweep_file, output, workers, scheduler, quiet) -> None:
+    """Fly every run of SWEEP.toml through dask.distributed; results, plots and report.md in the folder."""
+    import signal
+    import sys
+    from pathlib import Path
+
+    from uasim.errors import InputError
+    from uasim.sweep.engine import run_sweep
+
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
+    bar = None
+    state = {"done": 0, "total": 0, "ok": 0}
+
+    def progress(done: int, total: int, successes: int) -> None:
+        nonlocal bar
+        state.update(done=done, total=total, ok=successes)
+        if quiet:
+            return
+        if bar is None:
+            bar = click.progressbar(length=total, label="flights", show_eta=True, show_pos=True,
+                                    item_show_func=lambda _: f"{state['ok']}/{state['done']} completed",
+                                    file=click.get_text_stream("stderr"))
+            bar.__enter__()
+        bar.update(done - bar.pos)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        outcome = run_sweep(sweep_file, Path(output), workers=workers, scheduler=scheduler, progress=progress)
+    except KeyboardInterrupt:
+        if bar is not None:
+            bar.render_finish()
+        click.echo(f"uasim: interrupted; {state['done']} of {state['total']} runs are saved in {output}; "
+                   "run the same command again to resume", err=True)
+        sys.exit(130)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if bar is not None:
+            bar.__exit__(None, None, None)
+    click.echo(f"runs           {outcome.finished}/{outcome.planned} ({outcome.ran_now} flown now, "
+               f"{outcome.workers} workers, {outcome.wall_s:.0f} s)")
+    click.echo(f"completed      {outcome.successes}; errors {outcome.errors}")
+    click.echo(f"results        {Path(output) / 'results.parquet'} (results.csv)")
+    click.echo(f"report         {Path(output) / 'report.md'}")
+
+
+@sweep.command()
+@click.argument("sweep_dir", metavar="DIR", type=click.Path(file_okay=False))
+def report(sweep_dir) -> None:
+    """Gather DIR's finished runs into results.parquet / results.csv and write report.md and its plots."""
+    import json
+    from pathlib import Path
+
+    from uasim.errors import InputError
+    from uasim.sweep.engine import gather_results
+    from uasim.sweep.report import write_report
+
+    folder = Path(sweep_dir)
+    try:
+        meta = json.loads((folder / "sweep.json").read_text())
+    except FileNotFoundError:
+        raise InputError(f"{sweep_dir!r} holds no sweep (no sweep.json); run 'uasim sweep run' into it first") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read {str(folder / 'sweep.json')!r}: {exc}") from None
+    results = gather_results(folder)
+    write_report(results, meta, folder)
+    click.echo(f"runs           {len(results)}/{meta.get('runs')}")
+    click.echo(f"report         {folder / 'report.md'}")
+
+
+@sweep.command()
+@click.argument("sweep_dir", metavar="DIR", type=click.Path(file_okay=False))
+@click.argument("run_id", type=int)
+@click.option("-o", "--output", "output", required=True, type=click.Path(file_okay=False),
+              help="Report folder of the flight (as 'uasim fly -o').")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def replay(sweep_dir, run_id, output, quiet) -> None:
+    """Fly run RUN_ID of the sweep in DIR again and write its full flight report (map.png, ...)."""
+    from pathlib import Path
+
+    from uasim.pipeline import run_flight, write_flight_outputs
+    from uasim.sweep.engine import planned_config
+
+    config = planned_config(Path(sweep_dir), run_id)
+    if quiet:
+        run_ = run_flight(config)
+    else:
+        from cli._progress import LazyProgress
+
+        with LazyProgress(1000, f"run {run_id}") as bar:
+            run_ = run_flight(config, progress=bar.fraction)
+    write_flight_outputs(run_, output)
+    click.echo(f"outcome        {run_.summary['outcome']}")
+    click.echo(f"report         {Path(output) / 'summary.json'} (map.png, power.png, trajectory.csv)")

@@ -1,0 +1,503 @@
+"""Running a sweep: every planned flight through dask.distributed, resumable and fault tolerant.
+
+:func:`run_sweep` plans the sweep (every file and value checked before anything starts), then runs each
+flight as one Dask task on a worker process with one thread: a ``LocalCluster`` it starts and closes,
+or an existing cluster (``dask scheduler`` / ``dask worker``) by address. A bounded window of tasks is
+in flight, fed from ``as_completed``; each task returns a flat record (:func:`uasim.pipeline.run_record`),
+never a flight's arrays.
+
+The output folder::
+
+    DIR/sweep.json              what the folder holds: the sweep's id, its file's content, the version
+    DIR/plan.parquet            every planned run: run_id, case_id, point, replicate, seeds, factors,
+                                the suite's mass and power
+    DIR/results/part-NNNNN.parquet
+                                finished runs, each part written to a temporary file and renamed
+    DIR/results.parquet, DIR/results.csv
+                                the plan joined with every finished run (at the end, and on report)
+    DIR/report.md, *.png        the statistics (uasim.sweep.report)
+
+Faults: running the same sweep into the same folder resumes it (finished runs are kept, not redone; a
+run is never written twice), after Ctrl-C or a SIGKILL of the whole process group alike. A flight that
+raises is recorded with outcome ``error`` and its message, and the sweep goes on. A worker process that
+dies (killed, out of memory) is replaced by its nanny and its run retried, up to ``max_retries`` times,
+then recorded as ``error``. A different sweep into a non-empty folder is refused.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import re
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from distributed import WorkerPlugin
+
+from uasim import __version__
+from uasim.errors import InputError
+from uasim.fileio import atomic_path
+
+__all__ = ["RESULT_COLUMNS", "SweepOutcome", "execute_run", "gather_results", "planned_config", "run_sweep",
+           "sweep_meta"]
+
+# What a task returns beyond the run record.
+TASK_COLUMNS = ("run_id", "wall_s", "error", "attempts")
+SCHEDULER_TIMEOUT_S = 20  # seconds to reach an existing scheduler before giving up
+_PART_RE = re.compile(r"^part-(\d{5,})\.parquet$")
+_ERROR_CHARS = 500
+
+
+def _record_fields() -> list[str]:
+    from uasim.pipeline import RECORD_FIELDS
+
+    return list(RECORD_FIELDS)
+
+
+# The record's own seeds and masses come from the plan; these are the columns a part holds.
+def _part_columns() -> list[str]:
+    skip = {"seed", "forest_seed", "noise_seed", "sensor_mass_kg", "sensor_power_w", "total_mass_kg"}
+    return ["run_id"] + [c for c in _record_fields() if c not in skip] + ["wall_s", "error", "attempts"]
+
+
+RESULT_COLUMNS = ("run_id", "case_id", "replicate", "seed", "<factor paths>", "outcome", "energy_used_j",
+                  "energy_per_km_j", "sensor_energy_j", "distance_m", "duration_s", "waypoints_reached",
+                  "avoidance_maneuvers", "min_clearance_m", "map_detected_fraction", "total_mass_kg",
+                  "sensor_mass_kg", "sensor_power_w", "wall_s", "error")
+
+
+@dataclass
+class SweepOutcome:
+    """What :func:`run_sweep` did. Times in seconds: ``startup_s`` (planning, warm-up, cluster start),
+    ``runs_s`` (first task submitted to last result), ``wall_s`` (the whole call)."""
+
+    out_dir: Path
+    planned: int
+    finished: int
+    ran_now: int
+    successes: int
+    errors: int
+    startup_s: float
+    runs_s: float
+    wall_s: float
+    workers: int
+    results: Any  # pandas DataFrame
+
+
+# -- the task ----------------------------------------------------------------------------------------
+def _fly_record(config) -> dict[str, Any]:
+    from uasim.pipeline import run_flight, run_record
+
+    return run_record(run_flight(config))
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(f"{type(exc).__name__}: {exc}".split())
+    return text[:_ERROR_CHARS]
+
+
+def error_record(run_id: int, message: str, *, wall_s: float = math.nan, attempts: int = 1) -> dict[str, Any]:
+    """The part row of a run that produced no flight: outcome ``error``, metrics NaN."""
+    row: dict[str, Any] = {c: math.nan for c in _part_columns()}
+    row.update(run_id=int(run_id), outcome="error", error=message or "error", wall_s=float(wall_s),
+               attempts=int(attempts), waypoints_reached=-1, waypoints_total=-1, avoidance_maneuvers=-1,
+               trees_in_range=-1, trees_detected=-1, lidar_hits=-1)
+    return row
+
+
+def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
+    """Fly one planned run (a Dask task): its record, or an error record carrying the exception's message.
+
+    ``payload`` holds ``run_id``, ``config`` (the run's FlyConfig) and ``run_fn`` (config -> record;
+    None for :func:`uasim.pipeline.run_flight` + :func:`uasim.pipeline.run_record`).
+    """
+    t0 = time.perf_counter()
+    run_fn = payload.get("run_fn") or _fly_record
+    try:
+        record = dict(run_fn(payload["config"]))
+    except Exception as exc:  # noqa: BLE001 - any failure of one flight is that run's result, not the sweep's
+        logging.getLogger("uasim.sweep").debug("run %s failed:\n%s", payload["run_id"], traceback.format_exc())
+        return error_record(payload["run_id"], _one_line(exc), wall_s=time.perf_counter() - t0)
+    row = {c: record.get(c, math.nan) for c in _part_columns()}
+    row.update(run_id=int(payload["run_id"]), wall_s=time.perf_counter() - t0, error="", attempts=1)
+    return row
+
+
+class _ThreadLimit(WorkerPlugin):
+    """Worker plugin: one thread per pool in every worker, local or remote (uasim.threads)."""
+
+    name = "uasim-thread-limit"
+
+    def setup(self, worker=None) -> None:
+        from uasim.threads import limit_threads
+
+        limit_threads(1)
+
+
+def _attempts_on_scheduler(dask_scheduler=None, keys=()) -> dict[str, int]:
+    """How many times each task ran: 1 plus the worker deaths it was caught in (the scheduler's count)."""
+    out = {}
+    for key in keys:
+        ts = dask_scheduler.tasks.get(key)
+        out[key] = 1 + (int(ts.suspicious) if ts is not None else 0)
+    return out
+
+
+# -- the folder --------------------------------------------------------------------------------------
+def sweep_meta(plan) -> dict[str, Any]:
+    """What sweep.json records, and what the report reads: the sweep's id, its spec and design."""
+    spec = plan.spec
+    return {
+        "sweep_id": plan.sweep_id,
+        "name": spec.name,
+        "design": spec.design,
+        "replicates": spec.replicates,
+        "samples": spec.samples,
+        "root_seed": spec.root_seed,
+        "hold": spec.hold,
+        "factors": [f.to_dict() for f in spec.factors],
+        "points": len(plan.points),
+        "runs": int(len(plan.runs)),
+        "spec": spec.to_dict(),
+        "uasim_version": __version__,
+    }
+
+
+def _write_json(path: Path, data: dict) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def _write_parquet(path: Path, frame) -> None:
+    with atomic_path(path) as tmp:
+        frame.to_parquet(tmp, index=False, engine="pyarrow")
+
+
+def _prepare_folder(out_dir: Path, plan) -> None:
+    """Create ``out_dir`` for ``plan``, or check that it already holds this very sweep."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"output {str(out_dir)!r} exists and is not a directory")
+    parent = out_dir.parent if str(out_dir.parent) else Path(".")
+    if not out_dir.exists():
+        if not parent.is_dir():
+            raise InputError(f"output folder {str(parent)!r} does not exist")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise InputError(f"output folder {str(parent)!r} is not writable")
+    elif not os.access(out_dir, os.W_OK | os.X_OK):
+        raise InputError(f"output folder {str(out_dir)!r} is not writable")
+    meta_path = out_dir / "sweep.json"
+    if out_dir.is_dir() and any(out_dir.iterdir()):
+        try:
+            held = json.loads(meta_path.read_text())
+        except (OSError, ValueError):
+            raise InputError(f"output folder {str(out_dir)!r} is not empty and holds no sweep; "
+                             "give a new or empty folder") from None
+        if held.get("sweep_id") != plan.sweep_id:
+            raise InputError(
+                f"output folder {str(out_dir)!r} holds another sweep ({held.get('name')!r}, "
+                f"{held.get('runs')} runs, id {held.get('sweep_id')}); this one is {plan.spec.name!r}, "
+                f"{len(plan.runs)} runs, id {plan.sweep_id}: give a new folder to run it"
+            )
+        if not (out_dir / "plan.parquet").is_file():
+            _write_parquet(out_dir / "plan.parquet", plan.runs)
+        (out_dir / "results").mkdir(exist_ok=True)
+        return
+    out_dir.mkdir(exist_ok=True)
+    (out_dir / "results").mkdir(exist_ok=True)
+    _write_parquet(out_dir / "plan.parquet", plan.runs)
+    _write_json(meta_path, sweep_meta(plan))  # last: a folder with sweep.json has its plan
+
+
+def _parts(out_dir: Path) -> list[Path]:
+    folder = out_dir / "results"
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if _PART_RE.match(p.name))
+
+
+def _clear_temporaries(out_dir: Path) -> None:
+    """Remove temporary files a killed run left behind (they are never renamed into place)."""
+    for folder in (out_dir, out_dir / "results"):
+        if folder.is_dir():
+            for p in folder.iterdir():
+                if p.name.startswith(".") and p.is_file():
+                    with contextlib.suppress(OSError):
+                        p.unlink()
+
+
+def _read_parts(out_dir: Path):
+    import pandas as pd
+
+    parts = _parts(out_dir)
+    if not parts:
+        return pd.DataFrame({c: [] for c in _part_columns()})
+    frame = pd.concat([pd.read_parquet(p, engine="pyarrow") for p in parts], ignore_index=True)
+    return frame.drop_duplicates("run_id", keep="first")
+
+
+def gather_results(out_dir: str | os.PathLike, *, write: bool = True):
+    """The plan joined with every finished run, by run_id (a pandas DataFrame); with ``write``, also
+    ``results.parquet`` and ``results.csv`` in ``out_dir``. Unfinished runs are left out."""
+    import pandas as pd
+
+    out_dir = Path(out_dir)
+    plan_path = out_dir / "plan.parquet"
+    if not plan_path.is_file():
+        raise InputError(f"{str(out_dir)!r} holds no sweep (no plan.parquet); run 'uasim sweep run' into it first")
+    plan = pd.read_parquet(plan_path, engine="pyarrow")
+    done = _read_parts(out_dir)
+    results = plan.merge(done, on="run_id", how="inner", validate="one_to_one").sort_values("run_id")
+    results = results.reset_index(drop=True)
+    order = [c for c in plan.columns if c not in ("sensor_mass_kg", "sensor_power_w", "total_mass_kg")]
+    order += [c for c in done.columns if c != "run_id" and c not in ("wall_s", "error", "attempts")]
+    order += ["total_mass_kg", "sensor_mass_kg", "sensor_power_w", "wall_s", "error", "attempts"]
+    results = results[order]
+    if write:
+        _write_parquet(out_dir / "results.parquet", results)
+        with atomic_path(out_dir / "results.csv") as tmp:
+            results.to_csv(tmp, index=False)
+    return results
+
+
+def planned_config(out_dir: str | os.PathLike, run_id: int):
+    """The FlyConfig of run ``run_id`` of the sweep in ``out_dir``, rebuilt from its sweep.json; refused
+    if the files it names have changed so that the plan is no longer the one that was run."""
+    from uasim.sweep.design import build_plan
+    from uasim.sweep.spec import spec_from_dict
+
+    out_dir = Path(out_dir)
+    meta_path = out_dir / "sweep.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{str(out_dir)!r} holds no sweep (no sweep.json)") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read {str(meta_path)!r}: {exc}") from None
+    plan = build_plan(spec_from_dict(meta["spec"], source=str(meta_path)))
+    if plan.sweep_id != meta.get("sweep_id"):
+        raise InputError(f"the files the sweep in {str(out_dir)!r} names have changed since it ran (plan id "
+                         f"{plan.sweep_id}, was {meta.get('sweep_id')}); its runs cannot be flown again as they were")
+    if isinstance(run_id, bool) or not isinstance(run_id, int) or not 0 <= run_id < len(plan.runs):
+        raise InputError(f"run_id must be an integer with 0 <= run_id < {len(plan.runs)}, got {run_id!r}")
+    return plan.config_for(run_id)
+
+
+class _PartWriter:
+    """Writes finished records as numbered parts, each atomically; numbering continues after a resume."""
+
+    def __init__(self, out_dir: Path) -> None:
+        self.folder = out_dir / "results"
+        existing = [int(_PART_RE.match(p.name).group(1)) for p in _parts(out_dir)]
+        self.next_index = max(existing, default=-1) + 1
+
+    def write(self, records: list[dict[str, Any]]) -> None:
+        import pandas as pd
+
+        if not records:
+            return
+        frame = pd.DataFrame(records, columns=_part_columns())
+        for c in ("waypoints_reached", "waypoints_total", "avoidance_maneuvers", "trees_in_range", "trees_detected",
+                  "lidar_hits", "attempts", "run_id"):
+            frame[c] = frame[c].astype("int64")
+        _write_parquet(self.folder / f"part-{self.next_index:05d}.parquet", frame)
+        self.next_index += 1
+
+
+# -- running -----------------------------------------------------------------------------------------
+def _warm_config(plan, run_id: int):
+    """A one-second flight of the given run's design point, for warming up (None if it cannot fly)."""
+    from uasim.sweep.spec import apply_levels, fly_config
+
+    kw = apply_levels(plan.spec.base, plan.points[int(plan.runs["point"].iloc[run_id])])
+    sim = kw.setdefault("sim", {})
+    if not isinstance(sim, dict):
+        return None
+    sim["max_duration_s"] = 1.0
+    try:
+        return fly_config(kw)
+    except InputError:
+        return None
+
+
+def _warm(config) -> float:
+    """Fly ``config`` once and return the seconds it took: imports, numba's cached kernels (compiled
+    first if the cache is cold) and Open3D's first scene, so the first planned run does not pay them."""
+    from uasim.pipeline import run_flight
+
+    t0 = time.perf_counter()
+    if config is not None:
+        with contextlib.suppress(Exception):  # a warm-up that fails only costs its run the same time later
+            run_flight(config)
+    return time.perf_counter() - t0
+
+
+def _client(workers: int | None, scheduler: str | None, max_retries: int):
+    """A dask.distributed Client and the cluster it owns (None for an external scheduler)."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    from uasim.threads import thread_env
+
+    # A worker holds only the task it runs (saturation 1.0 with one thread): when it dies, only that
+    # run counts the death toward its retries, not a run merely queued behind it.
+    dask.config.set({"distributed.scheduler.allowed-failures": int(max_retries),
+                     "distributed.scheduler.worker-saturation": 1.0,
+                     "distributed.admin.tick.limit": "10s"})
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
+        except (OSError, TimeoutError) as exc:
+            raise InputError(f"cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
+        except ValueError as exc:
+            raise InputError(f"scheduler address {scheduler!r} is not valid: {exc}") from None
+        return client, None
+    n = workers if workers is not None else (os.cpu_count() or 1)
+    # The scheduler always serves HTTP (health checks; a dashboard where bokeh is installed): on a free
+    # port, so several sweeps can run side by side.
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                           silence_logs=logging.ERROR, env=thread_env(1))
+    return Client(cluster), cluster
+
+
+def run_sweep(
+    sweep,
+    out_dir: str | os.PathLike,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[int, int, int], None] | None = None,
+    run_fn: Callable | None = None,
+    window: int | None = None,
+    report: bool = True,
+    warm_up: bool = True,
+) -> SweepOutcome:
+    """Run (or resume) the sweep ``sweep`` (a SweepSpec or a sweep file path) into ``out_dir``.
+
+    ``workers``: local worker processes (default: one per core); ``scheduler``: the address of an
+    existing Dask scheduler instead (``tcp://host:8786``). ``progress(done, total, successes)`` is
+    called as runs finish (``done`` counts the runs finished before a resume too). ``run_fn`` replaces
+    the flight (config -> record; tests); ``window``: tasks in flight at once (default: twice the
+    worker threads). Writes the results and, with ``report``, the report at the end.
+    """
+    from uasim.sweep.design import build_plan
+    from uasim.sweep.spec import SweepSpec, load_sweep
+
+    t_start = time.perf_counter()
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise InputError(f"workers must be an integer >= 1, got {workers!r}")
+    if workers is not None and scheduler is not None:
+        raise InputError("give workers (a local cluster) or a scheduler address (an existing cluster), not both")
+    if window is not None and (not isinstance(window, int) or window < 1):
+        raise InputError(f"window must be an integer >= 1, got {window!r}")
+    spec = sweep if isinstance(sweep, SweepSpec) else load_sweep(sweep)
+    plan = build_plan(spec)
+    out_dir = Path(out_dir)
+    _prepare_folder(out_dir, plan)
+    _clear_temporaries(out_dir)
+    done_ids = set(_read_parts(out_dir)["run_id"].astype("int64").tolist())
+    todo = [int(r) for r in plan.runs["run_id"] if int(r) not in done_ids]
+    total = len(plan.runs)
+    finished_before = total - len(todo)
+    successes = int((_read_parts(out_dir)["outcome"] == "completed").sum()) if finished_before else 0
+    errors = 0
+    ran = 0
+    n_workers = 0
+    t_runs = time.perf_counter()
+    runs_s = 0.0
+    if progress is not None:
+        progress(finished_before, total, successes)
+    if todo:
+        warm = _warm_config(plan, todo[0]) if warm_up and run_fn is None else None
+        if warm is not None:  # compile or load the kernels here first, so the workers only load them
+            _warm(warm)
+        client, cluster = _client(workers, scheduler, spec.max_retries)
+        try:
+            client.register_plugin(_ThreadLimit(), name=_ThreadLimit.name)
+            if warm is not None:
+                client.run(_warm, warm)
+            n_workers = max(1, sum(client.nthreads().values())) if scheduler is not None else (workers or os.cpu_count() or 1)
+            ran, ok, errors, runs_s, t_runs = _run_tasks(client, plan, todo, out_dir, run_fn,
+                                                         window or 2 * n_workers, progress, finished_before,
+                                                         successes, total)
+            successes += ok
+        finally:
+            with contextlib.suppress(Exception):
+                client.close(timeout=10)
+            if cluster is not None:
+                with contextlib.suppress(Exception):
+                    cluster.close(timeout=10)
+    results = gather_results(out_dir)
+    if report:
+        from uasim.sweep.report import write_report
+
+        write_report(results, sweep_meta(plan), out_dir)
+    return SweepOutcome(
+        out_dir=out_dir, planned=total, finished=int(len(results)), ran_now=ran,
+        successes=int((results["outcome"] == "completed").sum()), errors=int((results["outcome"] == "error").sum()),
+        startup_s=t_runs - t_start, runs_s=runs_s, wall_s=time.perf_counter() - t_start, workers=n_workers,
+        results=results,
+    )
+
+
+def _run_tasks(client, plan, todo, out_dir, run_fn, window, progress, done, successes, total):
+    """Feed ``todo`` through a window of ``window`` tasks; write each batch of finished runs as a part."""
+    from distributed import as_completed
+    from distributed.client import FutureCancelledError
+    from distributed.scheduler import KilledWorker
+
+    writer = _PartWriter(out_dir)
+    pending = iter(todo)
+    keys: dict[str, int] = {}
+    ac = as_completed()
+    ran = ok = errors = 0
+    t0 = time.perf_counter()
+
+    def submit_next() -> bool:
+        run_id = next(pending, None)
+        if run_id is None:
+            return False
+        key = f"uasim-run-{plan.sweep_id}-{run_id}"
+        payload = {"run_id": run_id, "config": plan.config_for(run_id), "run_fn": run_fn}
+        future = client.submit(execute_run, payload, key=key, pure=False)
+        keys[future.key] = run_id
+        ac.add(future)
+        return True
+
+    for _ in range(window):
+        if not submit_next():
+            break
+    for batch in ac.batches():
+        attempts = client.run_on_scheduler(_attempts_on_scheduler, keys=[f.key for f in batch])
+        records = []
+        for future in batch:
+            run_id = keys.pop(future.key)
+            tries = int(attempts.get(future.key, 1))
+            try:
+                row = future.result()
+                row["attempts"] = tries
+            except KilledWorker as exc:
+                row = error_record(run_id, f"worker died {tries - 1} times running this flight ({exc})", attempts=tries)
+            except FutureCancelledError:
+                continue
+            except Exception as exc:  # noqa: BLE001 - a task that failed outside the flight is still a result
+                row = error_record(run_id, _one_line(exc), attempts=tries)
+            future.release()
+            records.append(row)
+        writer.write(records)
+        for row in records:
+            ran += 1
+            ok += row["outcome"] == "completed"
+            errors += row["outcome"] == "error"
+        if progress is not None:
+            progress(done + ran, total, successes + ok)
+        for _ in range(len(batch)):
+            if not submit_next():
+                break
+    return ran, ok, errors, time.perf_counter() - t0, t0
