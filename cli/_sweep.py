@@ -81,8 +81,9 @@ def run(sweep_file, output, workers, scheduler, quiet) -> None:
         signal.signal(signal.SIGTERM, previous)
         if bar is not None:
             bar.__exit__(None, None, None)
-    click.echo(f"runs           {outcome.finished}/{outcome.planned} ({outcome.ran_now} flown now, "
-               f"{outcome.workers} workers, {outcome.wall_s:.0f} s)")
+    flown = (f"{outcome.ran_now} flown now on {outcome.workers} workers" if outcome.ran_now
+             else "all had finished before; nothing flown")
+    click.echo(f"runs           {outcome.finished}/{outcome.planned} ({flown}, {outcome.wall_s:.0f} s)")
     click.echo(f"completed      {outcome.successes}; errors {outcome.errors}")
     click.echo(f"results        {Path(output) / 'results.parquet'} (results.csv)")
     click.echo(f"report         {Path(output) / 'report.md'}")

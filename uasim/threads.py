@@ -10,10 +10,12 @@ as a worker about to start), numba's thread count, and the count uasim's Open3D 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
+from collections.abc import Iterator
 
-__all__ = ["THREAD_ENV_VARS", "limit_threads", "open3d_threads", "thread_env"]
+__all__ = ["THREAD_ENV_VARS", "limit_threads", "limited_threads", "open3d_threads", "thread_env"]
 
 THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
                    "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS", "UASIM_NUM_THREADS")
@@ -53,3 +55,31 @@ def open3d_threads() -> int:
         return max(0, int(os.environ.get("UASIM_NUM_THREADS", "0")))
     except ValueError:
         return 0
+
+
+@contextlib.contextmanager
+def limited_threads(n: int = 1) -> Iterator[None]:
+    """:func:`limit_threads` for the duration of a block; the environment, numba's thread count and
+    the Open3D cap are restored after it (libraries that loaded inside the block keep their pools)."""
+    global _open3d_threads
+    saved_env = {name: os.environ.get(name) for name in THREAD_ENV_VARS}
+    saved_open3d = _open3d_threads
+    saved_numba = None
+    if "numba" in sys.modules:
+        import numba
+
+        saved_numba = numba.get_num_threads()
+    limit_threads(n)
+    try:
+        yield
+    finally:
+        for name, value in saved_env.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+        _open3d_threads = saved_open3d
+        if saved_numba is not None:
+            import numba
+
+            numba.set_num_threads(saved_numba)

@@ -64,7 +64,9 @@ def _stable(results: pd.DataFrame) -> pd.DataFrame:
 def reference(tmp_path_factory):
     """The sweep on one local worker."""
     out = tmp_path_factory.mktemp("ref") / "sweep"
-    outcome = run_sweep(_spec(), out, workers=1)
+    calls = []
+    outcome = run_sweep(_spec(), out, workers=1, progress=lambda *a: calls.append(a))
+    outcome.progress_calls = calls
     return outcome
 
 
@@ -78,6 +80,10 @@ def test_one_worker_runs_every_planned_flight_and_writes_the_folder(reference):
     for name in ("sweep.json", "plan.parquet", "results.parquet", "results.csv", "report.md"):
         assert (out / name).is_file(), name
     assert pd.read_csv(out / "results.csv")["run_id"].tolist() == list(range(16))
+    # Progress: (done, total, successes), from 0 to every run, never going back.
+    calls = reference.progress_calls
+    assert calls[0] == (0, 16, 0) and calls[-1] == (16, 16, int((res["outcome"] == "completed").sum()))
+    assert all(a[0] <= b[0] and a[2] <= b[2] for a, b in zip(calls, calls[1:]))
     on_disk = pd.read_parquet(out / "results.parquet")
     pd.testing.assert_frame_equal(on_disk, res)
     # Each record is what a direct run_flight of the planned config gives.
@@ -93,33 +99,63 @@ def test_two_workers_give_the_same_results_as_one(reference, tmp_path):
     pd.testing.assert_frame_equal(_stable(two.results), _stable(reference.results))
 
 
-def test_sigkill_of_the_process_group_then_the_same_command_resumes(reference, tmp_path):
-    sweep_file = _write_sweep_file(tmp_path / "engine-test.toml")
-    out = tmp_path / "killed"
+def _sweep_in_own_group(sweep_file: Path, out: Path, parts: int) -> subprocess.Popen:
+    """`uasim sweep run` as a process-group leader on 1 worker, returned once ``parts`` parts exist."""
     cmd = [sys.executable, "-c", "from cli.main import main; main()", "sweep", "run", str(sweep_file), "-o", str(out),
            "--workers", "1", "--quiet"]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     try:
-        while time.monotonic() < deadline and len(list((out / "results").glob("part-*.parquet"))) < 3:
+        while time.monotonic() < deadline and len(list((out / "results").glob("part-*.parquet"))) < parts:
             assert proc.poll() is None, proc.stderr.read().decode()
             time.sleep(0.05)
-    finally:
+    except BaseException:
         os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(30)
-    before = {p.name: p.read_bytes() for p in (out / "results").glob("part-*.parquet")}
-    assert 3 <= len(before) < 16, "the kill must land mid-sweep"
+        raise
+    return proc
+
+
+def test_sigkill_of_the_process_group_then_the_same_command_resumes(reference, tmp_path):
+    sweep_file = _write_sweep_file(tmp_path / "engine-test.toml")
+    out = tmp_path / "killed"
+    proc = _sweep_in_own_group(sweep_file, out, parts=3)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(30)
+    parts = list((out / "results").glob("part-*.parquet"))
+    assert 3 <= len(parts) < 16, "the kill must land mid-sweep"
     assert not (out / "results.parquet").exists()
     partial = gather_results(out, write=False)
     assert partial["run_id"].is_unique and len(partial) == sum(len(pd.read_parquet(p)) for p in (out / "results").iterdir())
 
     resumed = run_sweep(sweep_file, out, workers=1)
     assert resumed.ran_now == 16 - len(partial)  # finished runs are not flown again
-    for name, data in before.items():  # and their parts are kept as they were
-        assert (out / "results" / name).read_bytes() == data
+    kept = resumed.results.set_index("run_id").loc[partial["run_id"], "wall_s"]
+    assert kept.tolist() == partial["wall_s"].tolist()  # their records are the ones written before the kill
+    assert len(list((out / "results").glob("part-*.parquet"))) == 1  # merged once the sweep ended
     pd.testing.assert_frame_equal(_stable(resumed.results), _stable(reference.results))
     again = run_sweep(sweep_file, out, workers=1, report=False)  # a finished sweep runs nothing
     assert again.ran_now == 0 and again.finished == 16
+
+
+def test_ctrl_c_stops_cleanly_and_the_same_command_resumes(reference, tmp_path):
+    sweep_file = _write_sweep_file(tmp_path / "engine-test.toml")
+    out = tmp_path / "interrupted"
+    proc = _sweep_in_own_group(sweep_file, out, parts=2)
+    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the whole foreground process group
+    try:
+        err = proc.communicate(timeout=60)[1].decode()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    lines = err.strip().splitlines()
+    assert lines[-1].startswith("uasim: interrupted; ") and "run the same command again to resume" in lines[-1]
+    assert "Traceback" not in err
+    saved = gather_results(out, write=False)
+    assert 2 <= len(saved) < 16
+    resumed = run_sweep(sweep_file, out, workers=1, report=False)
+    assert resumed.ran_now == 16 - len(saved)
+    pd.testing.assert_frame_equal(_stable(resumed.results), _stable(reference.results))
 
 
 def test_a_run_that_raises_is_recorded_and_the_sweep_goes_on(reference, tmp_path):

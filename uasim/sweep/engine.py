@@ -12,7 +12,8 @@ The output folder::
     DIR/plan.parquet            every planned run: run_id, case_id, point, replicate, seeds, factors,
                                 the suite's mass and power
     DIR/results/part-NNNNN.parquet
-                                finished runs, each part written to a temporary file and renamed
+                                finished runs, each batch a part written to a temporary file and
+                                renamed as it arrives; merged into one part when the call ends
     DIR/results.parquet, DIR/results.csv
                                 the plan joined with every finished run (at the end, and on report)
     DIR/report.md, *.png        the statistics (uasim.sweep.report)
@@ -32,10 +33,12 @@ import logging
 import math
 import os
 import re
+import signal
+import threading
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +53,8 @@ __all__ = ["RESULT_COLUMNS", "SweepOutcome", "execute_run", "gather_results", "p
 
 # What a task returns beyond the run record.
 TASK_COLUMNS = ("run_id", "wall_s", "error", "attempts")
+_INT_COLUMNS = ("run_id", "waypoints_reached", "waypoints_total", "avoidance_maneuvers", "trees_in_range",
+                "trees_detected", "lidar_hits", "attempts")
 SCHEDULER_TIMEOUT_S = 20  # seconds to reach an existing scheduler before giving up
 _PART_RE = re.compile(r"^part-(\d{5,})\.parquet$")
 _ERROR_CHARS = 500
@@ -76,7 +81,8 @@ RESULT_COLUMNS = ("run_id", "case_id", "replicate", "seed", "<factor paths>", "o
 @dataclass
 class SweepOutcome:
     """What :func:`run_sweep` did. Times in seconds: ``startup_s`` (planning, warm-up, cluster start),
-    ``runs_s`` (first task submitted to last result), ``wall_s`` (the whole call)."""
+    ``runs_s`` (first task submitted to last result), ``wall_s`` (the whole call), and ``phases_s``
+    (plan, cluster_and_warm_up_here, warm_up_workers, runs, gather, report, close_wait)."""
 
     out_dir: Path
     planned: int
@@ -89,6 +95,7 @@ class SweepOutcome:
     wall_s: float
     workers: int
     results: Any  # pandas DataFrame
+    phases_s: dict = field(default_factory=dict)
 
 
 # -- the task ----------------------------------------------------------------------------------------
@@ -118,7 +125,10 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
     ``payload`` holds ``run_id``, ``config`` (the run's FlyConfig) and ``run_fn`` (config -> record;
     None for :func:`uasim.pipeline.run_flight` + :func:`uasim.pipeline.run_record`).
     """
+    from uasim.threads import limit_threads
+
     t0 = time.perf_counter()
+    limit_threads(1)  # numba's thread count is per calling thread: cap the one that runs the flight
     run_fn = payload.get("run_fn") or _fly_record
     try:
         record = dict(run_fn(payload["config"]))
@@ -177,7 +187,7 @@ def _write_json(path: Path, data: dict) -> None:
 
 def _write_parquet(path: Path, frame) -> None:
     with atomic_path(path) as tmp:
-        frame.to_parquet(tmp, index=False, engine="pyarrow")
+        frame.to_parquet(tmp, index=False, engine="pyarrow", compression="zstd")
 
 
 def _prepare_folder(out_dir: Path, plan) -> None:
@@ -303,16 +313,34 @@ class _PartWriter:
         if not records:
             return
         frame = pd.DataFrame(records, columns=_part_columns())
-        for c in ("waypoints_reached", "waypoints_total", "avoidance_maneuvers", "trees_in_range", "trees_detected",
-                  "lidar_hits", "attempts", "run_id"):
+        for c in _INT_COLUMNS:
             frame[c] = frame[c].astype("int64")
-        _write_parquet(self.folder / f"part-{self.next_index:05d}.parquet", frame)
+        self._write(frame)
+
+    def _write(self, frame) -> Path:
+        path = self.folder / f"part-{self.next_index:05d}.parquet"
+        _write_parquet(path, frame)
         self.next_index += 1
+        return path
+
+    def compact(self) -> None:
+        """Merge every part into one (written before the old ones are removed, so a kill in between
+        leaves duplicates, which readers drop, and never a gap)."""
+        parts = _parts(self.folder.parent)
+        if len(parts) < 2:
+            return
+        merged = self._write(_read_parts(self.folder.parent))
+        for p in parts:
+            if p != merged:
+                p.unlink()
 
 
 # -- running -----------------------------------------------------------------------------------------
 def _warm_config(plan, run_id: int):
-    """A one-second flight of the given run's design point, for warming up (None if it cannot fly)."""
+    """A one-second flight for warming up: the given run's design point, carrying every sensor that
+    any design point flies (each sensor model has kernels of its own to load); None if it cannot fly."""
+    import copy
+
     from uasim.sweep.spec import apply_levels, fly_config
 
     kw = apply_levels(plan.spec.base, plan.points[int(plan.runs["point"].iloc[run_id])])
@@ -321,9 +349,20 @@ def _warm_config(plan, run_id: int):
         return None
     sim["max_duration_s"] = 1.0
     try:
-        return fly_config(kw)
+        first = fly_config(kw)
     except InputError:
         return None
+    # The union of the points' sensors, by name (the first point's version of a name wins).
+    sensors = {}
+    for config in [first] + list(plan.configs):
+        for spec_text, resolved in zip(config.sensors, config.sensor_configs):
+            sensors.setdefault(resolved.name, (spec_text, resolved))
+    if len(sensors) == len(first.sensor_configs):
+        return first
+    out = copy.copy(first)
+    object.__setattr__(out, "sensors", tuple(text for text, _ in sensors.values()))
+    object.__setattr__(out, "sensor_configs", tuple(cfg for _, cfg in sensors.values()))
+    return out
 
 
 def _warm(config) -> float:
@@ -338,18 +377,29 @@ def _warm(config) -> float:
     return time.perf_counter() - t0
 
 
-def _client(workers: int | None, scheduler: str | None, max_retries: int):
-    """A dask.distributed Client and the cluster it owns (None for an external scheduler)."""
-    import dask
-    from distributed import Client, LocalCluster
-
+def _dask_config(max_retries: int) -> dict[str, Any]:
+    """The Dask settings of a sweep's own cluster (``with dask.config.set(...)`` around its life)."""
     from uasim.threads import thread_env
 
     # A worker holds only the task it runs (saturation 1.0 with one thread): when it dies, only that
     # run counts the death toward its retries, not a run merely queued behind it.
-    dask.config.set({"distributed.scheduler.allowed-failures": int(max_retries),
-                     "distributed.scheduler.worker-saturation": 1.0,
-                     "distributed.admin.tick.limit": "10s"})
+    # The nanny's default environment for new workers sets MALLOC_TRIM_THRESHOLD_=65536, which makes
+    # glibc hand freed memory back to the system at once; a flight frees and allocates arrays all the
+    # time, and ran 14-22 % slower in such a worker than in a plain process (0-6 % without it, measured
+    # in pairs of the same flight). Only the thread caps are kept.
+    return {"distributed.scheduler.allowed-failures": int(max_retries),
+            "distributed.scheduler.worker-saturation": 1.0,
+            "distributed.nanny.pre-spawn-environ": thread_env(1),
+            "distributed.admin.tick.limit": "10s"}
+
+
+def _client(workers: int | None, scheduler: str | None, max_retries: int):
+    """A dask.distributed Client and the cluster it owns (None for an external scheduler); call it
+    inside ``dask.config.set(_dask_config(max_retries))``."""
+    from distributed import Client, LocalCluster
+
+    from uasim.threads import thread_env
+
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
@@ -361,9 +411,45 @@ def _client(workers: int | None, scheduler: str | None, max_retries: int):
     n = workers if workers is not None else (os.cpu_count() or 1)
     # The scheduler always serves HTTP (health checks; a dashboard where bokeh is installed): on a free
     # port, so several sweeps can run side by side.
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
-                           silence_logs=logging.ERROR, env=thread_env(1))
+    with _workers_ignore_ctrl_c():
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                               silence_logs=logging.ERROR, env=thread_env(1), preload=["uasim.sweep._worker"])
     return Client(cluster), cluster
+
+
+def _close_then(client, cluster, settings) -> None:
+    """Close the cluster, then leave its Dask settings (a nanny restarting a worker reads them)."""
+    try:
+        _close(client, cluster)
+    finally:
+        settings.__exit__(None, None, None)
+
+
+def _close(client, cluster) -> None:
+    """Close the client and the cluster it owns (None for an external one); errors are not results."""
+    with contextlib.suppress(Exception):
+        client.close(timeout=10)
+    if cluster is not None:
+        with contextlib.suppress(Exception):
+            cluster.close(timeout=10)
+
+
+@contextlib.contextmanager
+def _workers_ignore_ctrl_c():
+    """Start processes that ignore SIGINT: Ctrl-C reaches the whole process group, and the workers
+    (and the nannies that restart them) should leave it to this process, which closes the cluster.
+
+    An ignored signal stays ignored in a child process, and Python installs no handler of its own
+    for a SIGINT it inherits as ignored.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def run_sweep(
@@ -386,10 +472,13 @@ def run_sweep(
     the flight (config -> record; tests); ``window``: tasks in flight at once (default: twice the
     worker threads). Writes the results and, with ``report``, the report at the end.
     """
+    import dask
+
     from uasim.sweep.design import build_plan
     from uasim.sweep.spec import SweepSpec, load_sweep
 
     t_start = time.perf_counter()
+    phases: dict[str, float] = {}
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise InputError(f"workers must be an integer >= 1, got {workers!r}")
     if workers is not None and scheduler is not None:
@@ -401,52 +490,83 @@ def run_sweep(
     out_dir = Path(out_dir)
     _prepare_folder(out_dir, plan)
     _clear_temporaries(out_dir)
-    done_ids = set(_read_parts(out_dir)["run_id"].astype("int64").tolist())
+    finished = _read_parts(out_dir)
+    done_ids = set(finished["run_id"].astype("int64").tolist())
     todo = [int(r) for r in plan.runs["run_id"] if int(r) not in done_ids]
     total = len(plan.runs)
     finished_before = total - len(todo)
-    successes = int((_read_parts(out_dir)["outcome"] == "completed").sum()) if finished_before else 0
-    errors = 0
+    successes = int((finished["outcome"] == "completed").sum())
     ran = 0
     n_workers = 0
-    t_runs = time.perf_counter()
-    runs_s = 0.0
+    phases["plan"] = time.perf_counter() - t_start
     if progress is not None:
         progress(finished_before, total, successes)
     if todo:
         warm = _warm_config(plan, todo[0]) if warm_up and run_fn is None else None
-        if warm is not None:  # compile or load the kernels here first, so the workers only load them
-            _warm(warm)
-        client, cluster = _client(workers, scheduler, spec.max_retries)
+        # The warm-up flight here (it compiles the kernels into numba's cache if that is cold) runs in
+        # a thread while the cluster starts; the workers fly theirs only after it, so they only load.
+        t0 = time.perf_counter()
+        warming = None
+        if warm is not None:
+            warming = threading.Thread(target=_warm, args=(warm,), name="uasim-warm-up", daemon=True)
+            warming.start()
+        settings = dask.config.set(_dask_config(spec.max_retries))
+        settings.__enter__()
+        try:
+            client, cluster = _client(workers, scheduler, spec.max_retries)
+        except BaseException:
+            settings.__exit__(None, None, None)
+            raise
+        finally:
+            if warming is not None:
+                warming.join()
+        phases["cluster_and_warm_up_here"] = time.perf_counter() - t0
         try:
             client.register_plugin(_ThreadLimit(), name=_ThreadLimit.name)
+            t0 = time.perf_counter()
             if warm is not None:
                 client.run(_warm, warm)
+            phases["warm_up_workers"] = time.perf_counter() - t0
             n_workers = max(1, sum(client.nthreads().values())) if scheduler is not None else (workers or os.cpu_count() or 1)
-            ran, ok, errors, runs_s, t_runs = _run_tasks(client, plan, todo, out_dir, run_fn,
-                                                         window or 2 * n_workers, progress, finished_before,
-                                                         successes, total)
+            ran, ok = _run_tasks(client, plan, todo, out_dir, run_fn, window or 2 * n_workers, progress,
+                                 finished_before, successes, total, phases)
             successes += ok
-        finally:
-            with contextlib.suppress(Exception):
-                client.close(timeout=10)
-            if cluster is not None:
-                with contextlib.suppress(Exception):
-                    cluster.close(timeout=10)
-    results = gather_results(out_dir)
-    if report:
-        from uasim.sweep.report import write_report
+        except BaseException:
+            _close(client, cluster)
+            settings.__exit__(None, None, None)
+            raise
+        # The cluster shuts down (its workers exit) while the results are gathered and reported.
+        closing = threading.Thread(target=_close_then, args=(client, cluster, settings), name="uasim-close-cluster",
+                                   daemon=True)
+        closing.start()
+    else:
+        closing = None
+    try:
+        t0 = time.perf_counter()
+        _PartWriter(out_dir).compact()
+        results = gather_results(out_dir)
+        phases["gather"] = time.perf_counter() - t0
+        if report:
+            from uasim.sweep.report import write_report
 
-        write_report(results, sweep_meta(plan), out_dir)
+            t0 = time.perf_counter()
+            write_report(results, sweep_meta(plan), out_dir)
+            phases["report"] = time.perf_counter() - t0
+    finally:
+        if closing is not None:
+            t0 = time.perf_counter()
+            closing.join()
+            phases["close_wait"] = time.perf_counter() - t0
+    runs_s = phases.get("runs", 0.0)
     return SweepOutcome(
         out_dir=out_dir, planned=total, finished=int(len(results)), ran_now=ran,
         successes=int((results["outcome"] == "completed").sum()), errors=int((results["outcome"] == "error").sum()),
-        startup_s=t_runs - t_start, runs_s=runs_s, wall_s=time.perf_counter() - t_start, workers=n_workers,
-        results=results,
+        startup_s=phases["plan"] + phases.get("cluster_and_warm_up_here", 0.0) + phases.get("warm_up_workers", 0.0),
+        runs_s=runs_s, wall_s=time.perf_counter() - t_start, workers=n_workers, results=results, phases_s=phases,
     )
 
 
-def _run_tasks(client, plan, todo, out_dir, run_fn, window, progress, done, successes, total):
+def _run_tasks(client, plan, todo, out_dir, run_fn, window, progress, done, successes, total, phases):
     """Feed ``todo`` through a window of ``window`` tasks; write each batch of finished runs as a part."""
     from distributed import as_completed
     from distributed.client import FutureCancelledError
@@ -456,7 +576,7 @@ def _run_tasks(client, plan, todo, out_dir, run_fn, window, progress, done, succ
     pending = iter(todo)
     keys: dict[str, int] = {}
     ac = as_completed()
-    ran = ok = errors = 0
+    ran = ok = 0
     t0 = time.perf_counter()
 
     def submit_next() -> bool:
@@ -494,10 +614,10 @@ def _run_tasks(client, plan, todo, out_dir, run_fn, window, progress, done, succ
         for row in records:
             ran += 1
             ok += row["outcome"] == "completed"
-            errors += row["outcome"] == "error"
         if progress is not None:
             progress(done + ran, total, successes + ok)
         for _ in range(len(batch)):
             if not submit_next():
                 break
-    return ran, ok, errors, time.perf_counter() - t0, t0
+    phases["runs"] = time.perf_counter() - t0
+    return ran, ok
