@@ -36,3 +36,25 @@ def kill_worker_always(config, seed: int):
     if config.seed == seed:
         os.kill(os.getpid(), signal.SIGKILL)
     return fly(config)
+
+
+def fly_checking_threads(config):
+    """Fly, after checking that this worker runs with one thread per pool and without Dask's malloc
+    trimming (uasim.sweep.engine's settings); raise otherwise, which the sweep records as an error."""
+    import numba
+
+    from uasim.threads import open3d_threads
+
+    problems = []
+    if os.environ.get("MALLOC_TRIM_THRESHOLD_") is not None:
+        problems.append(f"MALLOC_TRIM_THRESHOLD_={os.environ['MALLOC_TRIM_THRESHOLD_']}")
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        if os.environ.get(name) != "1":
+            problems.append(f"{name}={os.environ.get(name)}")
+    if numba.get_num_threads() != 1:
+        problems.append(f"numba threads {numba.get_num_threads()}")
+    if open3d_threads() != 1:
+        problems.append(f"Open3D threads {open3d_threads()}")
+    if problems:
+        raise RuntimeError("worker settings: " + ", ".join(problems))
+    return fly(config)

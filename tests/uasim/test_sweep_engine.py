@@ -94,8 +94,9 @@ def test_one_worker_runs_every_planned_flight_and_writes_the_folder(reference):
 
 
 def test_two_workers_give_the_same_results_as_one(reference, tmp_path):
-    two = run_sweep(_spec(), tmp_path / "two", workers=2, report=False)
-    assert two.workers == 2
+    # Each flight also checks its worker's settings: one thread per pool, no malloc trimming.
+    two = run_sweep(_spec(), tmp_path / "two", workers=2, report=False, run_fn=sweep_helpers.fly_checking_threads)
+    assert two.workers == 2 and two.results["error"].eq("").all(), two.results["error"].unique()
     pd.testing.assert_frame_equal(_stable(two.results), _stable(reference.results))
 
 
@@ -202,7 +203,8 @@ def test_a_run_that_always_kills_its_worker_ends_as_an_error_after_the_retries(r
 def test_an_existing_cluster_by_address(reference, tmp_path):
     dask = Path(sys.executable).parent / "dask"
     sched_file = tmp_path / "scheduler.json"
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])}
+    root = Path(__file__).parents[2]
+    env = {**os.environ, "PYTHONPATH": str(root), "DASK_CONFIG": str(root / "examples" / "dask")}
     scheduler = subprocess.Popen([str(dask), "scheduler", "--scheduler-file", str(sched_file), "--port", "0",
                                   "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     worker = None
@@ -212,10 +214,16 @@ def test_an_existing_cluster_by_address(reference, tmp_path):
             time.sleep(0.1)
         address = json.loads(sched_file.read_text())["address"]
         worker = subprocess.Popen([str(dask), "worker", "--scheduler-file", str(sched_file), "--nthreads", "1",
-                                   "--nworkers", "1", "--no-dashboard"],
+                                   "--nworkers", "1", "--no-dashboard", "--preload", "uasim.sweep._worker"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         out = run_sweep(_spec(replicates=2), tmp_path / "ext", scheduler=address, report=False)
         assert out.workers == 1
+        from distributed import Client
+
+        with Client(address, timeout="20s") as client:  # the shipped worker settings took effect
+            seen = list(client.run(lambda: (os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+                                            os.environ.get("OMP_NUM_THREADS"))).values())
+        assert seen == [(None, "1")]
         ref = reference.results[reference.results["replicate"] < 2]
         pd.testing.assert_frame_equal(_stable(out.results), _stable(ref))
     finally:

@@ -225,3 +225,13 @@ def test_plan_command_prints_the_design(run_cli, tmp_path):
     assert r.code == 0, r.err
     assert "design points  2" in r.out and "runs           6" in r.out and "guidance: pid, l1" in r.out
     assert math.isfinite(len(r.out))
+
+
+def test_the_shipped_example_plans_the_papers_comparison():
+    from pathlib import Path
+
+    plan = build_plan(load_sweep(Path(__file__).parents[2] / "examples" / "lidar-resolution.toml"))
+    assert len(plan.points) == 6 and plan.spec.replicates >= 100 and len(plan.runs) == 6 * plan.spec.replicates
+    resolutions = {c.sensor_configs[1].horizontal_resolution_deg for c in plan.configs}
+    densities = {c.forest_config.density_per_m2 for c in plan.configs}
+    assert resolutions == {1.0, 5.0} and len(densities) == 3
