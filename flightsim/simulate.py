@@ -151,7 +151,8 @@ class FlightResult:
 
     Energies in J, distance in m (3-D path length), duration in s, ``min_clearance_m`` the smallest
     true clearance met (``inf`` without a clearance query). ``trajectory`` maps the
-    ``trajectory.csv`` columns to 1-D arrays; ``lidar_hits_w`` (N, 3) every range-sensor hit (world);
+    ``trajectory.csv`` columns to 1-D arrays; ``lidar_hits_w`` (N, 3) every range-sensor hit (world)
+    and ``lidar_hit_times_s`` (N,) the time of the scan each came from;
     ``nav_log`` maps each navigation sensor's name to its logged measurements.
     """
 
@@ -172,6 +173,7 @@ class FlightResult:
     lidar_hits_w: np.ndarray
     grid: OccupancyGrid
     nav_log: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    lidar_hit_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     sensors: list[dict] = field(default_factory=list)
     aircraft: dict = field(default_factory=dict)
     mission_name: str = "mission"
@@ -349,6 +351,7 @@ def simulate(
     log_rows: list[tuple] = []  # one tuple of TRAJECTORY_COLUMNS per logged step
     log_row = log_rows.append
     hits: list[np.ndarray] = []
+    hit_times: list[tuple[float, int]] = []  # (scan time s, returns) per entry of hits
     nav_logs: list[dict[str, list]] = [
         ({"t_s": [], "accel_b_mps2": [], "gyro_b_rad_s": []} if isinstance(c, ImuConfig)
          else {"t_s": [], "position_w_m": [], "velocity_w_mps": []})
@@ -397,6 +400,7 @@ def simulate(
                 grid.update(scan)
                 if scan.hit.any():
                     hits.append(scan.endpoints_w[scan.hit])
+                    hit_times.append((t, len(hits[-1])))
         # Ground velocity for the guidance (air velocity plus wind).
         cos_g = math.cos(gamma)
         vg_x = v_air * cos_g * math.cos(psi) + wind_w[0]
@@ -479,6 +483,7 @@ def simulate(
     table = np.array(log_rows, dtype=float).reshape(-1, len(TRAJECTORY_COLUMNS))
     trajectory = {name: np.ascontiguousarray(table[:, i]) for i, name in enumerate(TRAJECTORY_COLUMNS)}
     lidar_hits = np.vstack(hits) if hits else np.zeros((0, 3))
+    lidar_hit_times = np.repeat([tt for tt, _ in hit_times], [k for _, k in hit_times]).astype(float)
     nav_log = {}
     for c, entries in zip(nav_sensors, nav_logs):
         name = c.name if c.name not in nav_log else f"{c.name}_{len(nav_log)}"
@@ -502,6 +507,7 @@ def simulate(
         site_altitude_m=config.site_altitude_m,
         trajectory=trajectory,
         lidar_hits_w=lidar_hits,
+        lidar_hit_times_s=lidar_hit_times,
         grid=grid,
         nav_log=nav_log,
         sensors=sensors,

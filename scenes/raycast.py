@@ -40,7 +40,7 @@ from scenes.materials import Material, default_material
 from uasim._numba import numba
 from uasim.errors import InputError
 
-__all__ = ["Hits", "InstancedMeshes", "Material", "PackedMeshes", "Scene", "SceneMesh"]
+__all__ = ["Hits", "InstancedMeshes", "Material", "NearestSurface", "PackedMeshes", "Scene", "SceneMesh"]
 
 _INVALID_ID = np.uint32(o3d.t.geometry.RaycastingScene.INVALID_ID)
 # First-pass reach of clearance queries (m): collisions are decided within a few metres; points whose
@@ -554,6 +554,35 @@ class Hits:
 
 
 _HIT_FIELDS = ("t_m", "hit", "point_w", "normal_w", "instance_id", "class_id", "material_id", "uv", "cos_incidence")
+
+
+@dataclass(frozen=True)
+class NearestSurface:
+    """Per query point: the nearest surface point and its labels (:meth:`Scene.nearest_surface`).
+
+    ``distance_m`` float64 (N,), inf where nothing; ``point_w`` float64 (N, 3), NaN where nothing;
+    ``instance_id`` int64, ``class_id`` and ``material_id`` int32 (N,), -1 where nothing.
+    """
+
+    distance_m: np.ndarray
+    point_w: np.ndarray
+    instance_id: np.ndarray
+    class_id: np.ndarray
+    material_id: np.ndarray
+
+    @classmethod
+    def missing(cls, n: int) -> NearestSurface:
+        return cls(np.full(n, np.inf), np.full((n, 3), np.nan), np.full(n, -1, np.int64), np.full(n, -1, np.int32),
+                   np.full(n, -1, np.int32))
+
+    def replaced(self, mask: np.ndarray, other: NearestSurface) -> NearestSurface:
+        """These answers with the rows ``mask`` taken from ``other`` (answers for those rows only)."""
+        fields = {}
+        for name in ("distance_m", "point_w", "instance_id", "class_id", "material_id"):
+            value = getattr(self, name).copy()
+            value[mask] = getattr(other, name)
+            fields[name] = value
+        return NearestSurface(**fields)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -1595,6 +1624,43 @@ class Scene:
                 again = points_w[far]
                 dist[far] = self._distance(again, float(dist[far].max()) if np.isfinite(dist[far]).all() else np.inf)
         return dist
+
+    def nearest_surface(self, points_w) -> NearestSurface:
+        """The nearest surface point of each query point, with its labels (world ENU, metres).
+
+        Returns a :class:`NearestSurface`: ``distance_m`` (inf where the scene has nothing),
+        ``point_w``, and the ``instance_id``, ``class_id`` and ``material_id`` of the triangle it lies
+        on (-1 where nothing). Tiles are loaded as for :meth:`clearance_m`, so the answer is exact (to
+        Open3D's float32) whatever the distance. What a collision hit, which surface a LIDAR return
+        landed on.
+        """
+        points_w = _as_points("points_w", points_w)
+        if len(points_w) == 0:
+            return NearestSurface.missing(0)
+        radius = min(self.tile_size_m, CLEARANCE_FIRST_PASS_M)
+        out = self._closest(points_w, radius)
+        if self._layers:
+            far = out.distance_m > radius
+            if far.any():
+                reach = float(out.distance_m[far].max()) if np.isfinite(out.distance_m[far]).all() else np.inf
+                out = out.replaced(far, self._closest(points_w[far], reach))
+        return out
+
+    def _closest(self, points_w: np.ndarray, radius_m: float) -> NearestSurface:
+        act = self._activate(points_w, radius_m, slot="clearance")
+        if act.scene is None:
+            return NearestSurface.missing(len(points_w))
+        query = np.ascontiguousarray(points_w - self.raw_offset_m, np.float32)
+        ans = act.scene.compute_closest_points(o3d.core.Tensor.from_numpy(query), nthreads=self.nthreads)
+        prim = ans["primitive_ids"].numpy()
+        valid = prim != _INVALID_ID
+        tri = np.where(valid, prim, np.uint32(act.triangle_count)).astype(np.intp)
+        point = ans["points"].numpy().astype(np.float64) + self.raw_offset_m
+        point[~valid] = np.nan
+        distance = np.where(valid, np.linalg.norm(point - points_w, axis=1), np.inf)
+        return NearestSurface(distance_m=distance, point_w=point, instance_id=act.instance.take(tri).astype(np.int64),
+                              class_id=act.class_id.take(tri).astype(np.int32),
+                              material_id=act.material_id.take(tri).astype(np.int32))
 
     def _distance(self, points_w: np.ndarray, radius_m: float) -> np.ndarray:
         act = self._activate(points_w, radius_m, slot="clearance")

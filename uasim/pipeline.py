@@ -393,6 +393,7 @@ class FlightRun:
     scene_bounds_m: tuple[float, ...]
     sensor_range_m: float
     forest_usd: bytes | None = field(default=None, repr=False)
+    lidar_hit_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # scan time of each hit
     nav_log: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # IMU/GNSS measurements by sensor
     timings_s: dict[str, float] = field(default_factory=dict)  # wall clock, not part of the results
 
@@ -459,6 +460,64 @@ def _map_statistics(table, trajectory: dict[str, np.ndarray], hits_w: np.ndarray
         "hits_per_detected_tree": float(hits_on_tree[seen].mean()) if n_det else 0.0,
         "altitude_band_m": [z_min, z_max],
         "sensor_range_m": range_m,
+    }
+
+
+# What a collision struck, from the class and material of the nearest surface: trunk | crown | ground | other.
+_TRUNK_WORDS = ("bark", "trunk", "wood", "stem", "branch")
+_CROWN_WORDS = ("foliage", "leaf", "leaves", "needle", "crown", "canopy")
+# A LIDAR return counts as landing on a surface within this distance of it (float32 casts).
+_ON_SURFACE_M = 0.05
+
+
+def _surface_kind(class_name: str, material_name: str) -> str:
+    if class_name == "ground":
+        return "ground"
+    name = material_name.lower()
+    if any(w in name for w in _TRUNK_WORDS):
+        return "trunk"
+    if any(w in name for w in _CROWN_WORDS):
+        return "crown"
+    return "other"
+
+
+def _collision_report(scene, result, obstacle_band_m: float) -> dict[str, Any] | None:
+    """What a collision struck and whether the vehicle's map held it: None without a collision.
+
+    ``t_s``, ``position_m``: where the run ended; ``what``: trunk | crown | ground | other (the class
+    and material of the nearest surface; forestgen's Bark_* and Foliage_* materials, or words such as
+    bark, leaf, needle in another tool's names); ``instance_id`` (the tree id in a forestgen forest);
+    ``surface_point_m``; ``in_map_before_s``: how long before the collision the first LIDAR return
+    landed on that obstacle within the map's obstacle band (the returns the occupancy grid takes in as
+    obstacles), None if none did; ``returns_on_obstacle``: how many such returns there were.
+    """
+    if result.outcome != "collision":
+        return None
+    traj = result.trajectory
+    t_c = float(traj["t_s"][-1])
+    where = np.array([[traj["x_m"][-1], traj["y_m"][-1], traj["z_m"][-1]]], float)
+    struck = scene.nearest_surface(where)
+    cls, mat, inst = int(struck.class_id[0]), int(struck.material_id[0]), int(struck.instance_id[0])
+    what = "other" if cls < 0 else _surface_kind(scene.class_names[cls], scene.materials[mat].name if mat >= 0 else "")
+    hits, times = np.asarray(result.lidar_hits_w, float).reshape(-1, 3), np.asarray(result.lidar_hit_times_s, float)
+    seen_at = None
+    count = 0
+    if cls >= 0 and len(hits) and len(times) == len(hits):
+        labels = scene.nearest_surface(hits)
+        z_vehicle = np.interp(times, traj["t_s"], traj["z_m"])
+        on = ((labels.instance_id == inst) & (labels.class_id == cls) & (labels.distance_m <= _ON_SURFACE_M)
+              & (np.abs(hits[:, 2] - z_vehicle) <= obstacle_band_m))
+        count = int(on.sum())
+        if count:
+            seen_at = float(times[on].min())
+    return {
+        "t_s": t_c,
+        "position_m": [float(v) for v in where[0]],
+        "what": what,
+        "instance_id": inst,
+        "surface_point_m": [float(v) for v in struck.point_w[0]],
+        "in_map_before_s": None if seen_at is None else t_c - seen_at,
+        "returns_on_obstacle": count,
     }
 
 
@@ -531,6 +590,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
     range_m = max((s.range_max_m for s in range_sensors), default=0.0)
     summary = dict(result.summary())
     summary["map"] = _map_statistics(scene.tree_table, result.trajectory, result.lidar_hits_w, range_m)
+    summary["collision"] = _collision_report(scene, result, config.sim_config.obstacle_band_m)
     summary["aircraft"] = dataclasses.asdict(aircraft)
     summary["sensors"] = [
         {"name": c.name, "type": c.type, "mass_kg": float(c.mass_kg), "power_w": float(c.power_w)}
@@ -550,6 +610,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
         summary=summary,
         trajectory=result.trajectory,
         lidar_hits_w=np.asarray(result.lidar_hits_w, float).reshape(-1, 3),
+        lidar_hit_times_s=np.asarray(result.lidar_hit_times_s, float),
         tree_table=scene.tree_table,
         route_m=mission.route_m(),
         origin_m=mission.origin_m,
@@ -578,6 +639,9 @@ RECORD_FIELDS: dict[str, str] = {
     "avoidance_maneuvers": "avoidance manoeuvres started",
     "maneuvers_per_km": "avoidance_maneuvers per km flown",
     "min_clearance_m": "smallest true clearance met, m (inf with nothing to hit)",
+    "collision_what": "what a collision struck: trunk | crown | ground | other ('' without a collision)",
+    "collision_seen": "1 if the struck obstacle was in the vehicle's map before the collision, else 0",
+    "collision_in_map_s": "how long before the collision it entered the map, s (NaN if never or no collision)",
     "map_detected_fraction": "share of the trees within sensor range of the path the LIDAR hit (NaN: none in range)",
     "trees_in_range": "trees within sensor range of the flown path",
     "trees_detected": "of those, trees with at least one LIDAR hit",
@@ -610,6 +674,8 @@ def run_record(run: FlightRun) -> dict[str, Any]:
     m = s["map"]
     frac = m.get("fraction_detected")
     clearance = s["min_clearance_m"]
+    collision = s.get("collision")
+    seen_s = None if collision is None else collision.get("in_map_before_s")
     record = {
         "outcome": str(s["outcome"]),
         "waypoints_reached": int(s["waypoints_reached"]),
@@ -625,6 +691,9 @@ def run_record(run: FlightRun) -> dict[str, Any]:
         "avoidance_maneuvers": int(s["avoidance_maneuvers"]),
         "maneuvers_per_km": int(s["avoidance_maneuvers"]) / km if km > 0 else nan,
         "min_clearance_m": float("inf") if clearance is None else float(clearance),
+        "collision_what": "" if collision is None else str(collision["what"]),
+        "collision_seen": int(seen_s is not None),
+        "collision_in_map_s": nan if seen_s is None else float(seen_s),
         "map_detected_fraction": nan if frac is None else float(frac),
         "trees_in_range": int(m.get("trees_in_range", 0)),
         "trees_detected": int(m.get("trees_detected", 0)),

@@ -54,6 +54,14 @@ def plot_map(path: str | Path, run) -> None:
     ax.plot(route[:, 0], route[:, 1], "rx", ms=10, mew=2)
     ax.plot([run.origin_m[0]], [run.origin_m[1]], "r^", ms=10)
     s = run.summary
+    collision = s.get("collision")
+    if collision:
+        cx, cy = collision["position_m"][:2]
+        seen = collision.get("in_map_before_s")
+        note = f"collision: {collision['what']}, " + ("not in the map" if seen is None else f"in the map {seen:.1f} s before")
+        ax.plot([cx], [cy], marker="*", ms=18, color="#d62728", mec="k", mew=0.8, ls="")
+        ax.annotate(note, (cx, cy), xytext=(8, -14), textcoords="offset points", fontsize=9, color="#d62728",
+                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "#d62728", "alpha": 0.9})
     ax.set_title(f"{s.get('outcome', '')}: {s.get('waypoints_reached', '?')}/{s.get('waypoints_total', '?')} "
                  f"waypoints, {s.get('avoidance_maneuvers', 0)} avoidance manoeuvres")
     ax.set_xlim(lo[0], hi[0])

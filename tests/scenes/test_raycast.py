@@ -181,6 +181,30 @@ def test_clearance_against_plane_and_sphere_closed_forms():
     assert scene.clearance_m(np.zeros((0, 3))).shape == (0,)
 
 
+def test_nearest_surface_labels_and_distances_against_closed_forms():
+    rng = np.random.default_rng(8)
+    tm = trimesh.creation.icosphere(subdivisions=5, radius=3.0)
+    ball = Material("Foliage_test", (0.1, 0.4, 0.1), 0.45)
+    scene = Scene.from_meshes([SceneMesh(tm.vertices, tm.faces, 7, "tree", ball), plane(z_m=-20, half_m=500)])
+    p = rng.normal(size=(300, 3))
+    p = p / np.linalg.norm(p, axis=1, keepdims=True) * rng.uniform(3.5, 10, (300, 1))
+    to_ball, to_ground = np.linalg.norm(p, axis=1) - 3.0, p[:, 2] + 20.0
+    got = scene.nearest_surface(p)
+    np.testing.assert_allclose(got.distance_m, np.minimum(to_ball, to_ground), atol=2 * MM)
+    np.testing.assert_allclose(got.distance_m, scene.clearance_m(p), atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(got.point_w - p, axis=1), got.distance_m, atol=1e-9)
+    on_ball = to_ball < to_ground
+    assert (got.instance_id[on_ball] == 7).all() and (got.instance_id[~on_ball] == 1).all()
+    names = np.array(scene.class_names)[got.class_id]
+    assert (names[on_ball] == "tree").all() and (names[~on_ball] == "ground").all()
+    assert {scene.materials[m].name for m in got.material_id[on_ball]} == {"Foliage_test"}
+    # The nearest points lie on the (faceted) sphere and on the ground plane.
+    np.testing.assert_allclose(np.linalg.norm(got.point_w[on_ball], axis=1), 3.0, atol=2 * MM)
+    np.testing.assert_allclose(got.point_w[~on_ball, 2], -20.0, atol=MM)
+    empty = scene.nearest_surface(np.zeros((0, 3)))
+    assert empty.distance_m.shape == (0,) and empty.point_w.shape == (0, 3)
+
+
 def test_far_from_origin_scene_keeps_millimetres():
     # UTM-like coordinates: float32 spacing at 5e5 m is 3 cm, so the scene must be cast shifted.
     east, north = 512_345.0, 5_432_100.0

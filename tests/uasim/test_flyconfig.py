@@ -104,7 +104,8 @@ def test_forest_and_noise_can_each_be_held_fixed_while_the_other_changes():
     base = run_flight(_cfg(seed=11))
     # Same run, written out seed by seed: identical results.
     same = run_flight(_cfg(seed=99, forest_seed=base.summary["forest_seed"], noise_seed=base.summary["noise_seed"]))
-    assert run_record(same) | {"seed": 11} == run_record(base)
+    a, b = run_record(same) | {"seed": 11}, run_record(base)
+    assert a.keys() == b.keys() and all(a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]) for k in a)  # NaN == NaN
     np.testing.assert_array_equal(same.nav_log["mems-imu"]["gyro_b_rad_s"], base.nav_log["mems-imu"]["gyro_b_rad_s"])
     # Forest held, noise changed: the same trees, other IMU noise.
     new_noise = run_flight(_cfg(seed=12, forest_seed=base.summary["forest_seed"]))

@@ -372,3 +372,20 @@ def test_write_report_sampled_design_bins_factors(tmp_path):
     assert [b["level"] for b in s["binned"][2]["bins"]] == ["reactive", "planned"]
     md = (tmp_path / "report.md").read_text()
     assert "## Paired differences" not in md and "## Success by factor" in md and "![factors](factors.png)" in md
+
+
+def test_collision_table_counts_what_was_struck_and_what_the_map_held(tmp_path):
+    rng = np.random.default_rng(12)
+    outcomes = [["collision"] * 6 + ["completed"] * 3 + ["error"]]
+    table = _table([{}], outcomes, rng)
+    table["collision_what"] = ["trunk", "crown", "crown", "ground", "other", "crown", "", "", "", ""]
+    table["collision_seen"] = [1, 1, 0, 1, 1, 0, 0, 0, 0, -1]
+    table["collision_in_map_s"] = [2.5, 0.4, math.nan, 1.2, 3.0, math.nan, math.nan, math.nan, math.nan, math.nan]
+    c = summarise(table, _meta([]))["points"][0]["collisions"]
+    assert c["collisions"] == 6 and c["what"] == {"trunk": 1, "crown": 3, "ground": 1, "other": 1}
+    assert c["seen"] == 4 and c["seen_over_1s"] == 3  # 0.4 s is too short to turn away
+    ci = stats.binomtest(3, 6).proportion_ci(confidence_level=0.95, method="wilson")
+    assert c["seen_over_1s_share"] == 0.5 and c["seen_over_1s_ci95"] == pytest.approx([ci.low, ci.high])
+    write_report(table, _meta([]), tmp_path)
+    md = (tmp_path / "report.md").read_text()
+    assert "### Collisions" in md and "| 0 | 6 | 1 | 3 | 1 | 1 | 4 (66.7% [30.0, 90.3]) | 3 (50.0%" in md

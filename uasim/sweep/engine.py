@@ -54,7 +54,7 @@ __all__ = ["RESULT_COLUMNS", "SweepOutcome", "execute_run", "gather_results", "p
 # What a task returns beyond the run record.
 TASK_COLUMNS = ("run_id", "wall_s", "error", "attempts")
 _INT_COLUMNS = ("run_id", "waypoints_reached", "waypoints_total", "avoidance_maneuvers", "trees_in_range",
-                "trees_detected", "lidar_hits", "attempts")
+                "trees_detected", "lidar_hits", "collision_seen", "attempts")
 SCHEDULER_TIMEOUT_S = 20  # seconds to reach an existing scheduler before giving up
 _PART_RE = re.compile(r"^part-(\d{5,})\.parquet$")
 _ERROR_CHARS = 500
@@ -115,7 +115,7 @@ def error_record(run_id: int, message: str, *, wall_s: float = math.nan, attempt
     row: dict[str, Any] = {c: math.nan for c in _part_columns()}
     row.update(run_id=int(run_id), outcome="error", error=message or "error", wall_s=float(wall_s),
                attempts=int(attempts), waypoints_reached=-1, waypoints_total=-1, avoidance_maneuvers=-1,
-               trees_in_range=-1, trees_detected=-1, lidar_hits=-1)
+               trees_in_range=-1, trees_detected=-1, lidar_hits=-1, collision_what="", collision_seen=-1)
     return row
 
 

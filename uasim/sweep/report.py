@@ -381,7 +381,8 @@ def _empty_point(point: int) -> dict[str, Any]:
             "outcomes": {o: 0 for o in OUTCOMES},
             "energy_per_km_j": _mean_ci(np.empty(0)), "maneuvers_per_km": _mean_ci(np.empty(0)),
             "endurance_s_mean": None, "map_detected_fraction_mean": None, "sensor_mass_kg": None,
-            "sensor_power_w": None, "total_mass_kg": None, "wall_s_total": 0.0, "common_error": None}
+            "sensor_power_w": None, "total_mass_kg": None, "wall_s_total": 0.0, "common_error": None,
+            "collisions": None}
 
 
 def _outcome_counts(outcome: pd.Series) -> dict[str, int]:
@@ -390,6 +391,29 @@ def _outcome_counts(outcome: pd.Series) -> dict[str, int]:
     out = {o: int(counts.get(o, 0)) for o in OUTCOMES}
     out.update({str(o): int(counts[o]) for o in sorted(set(counts.index) - set(OUTCOMES))})
     return out
+
+
+COLLISION_KINDS = ("trunk", "crown", "ground", "other")
+SEEN_FOR_S = 1.0  # about the time to turn away from an obstacle at 15 m/s
+
+
+def _collisions(g: pd.DataFrame) -> dict[str, Any] | None:
+    """What the collisions of a point struck, and how many struck an obstacle already in the map (for
+    any time, and for more than :data:`SEEN_FOR_S`), with Wilson intervals; None for results without
+    the collision columns."""
+    if not {"collision_what", "collision_seen", "collision_in_map_s"} <= set(g.columns):
+        return None
+    hit = (g["outcome"] == "collision").to_numpy(bool)
+    n = int(hit.sum())
+    what = g.loc[hit, "collision_what"].astype(str)
+    seen = pd.to_numeric(g.loc[hit, "collision_seen"], errors="coerce").to_numpy(float) == 1
+    in_map = pd.to_numeric(g.loc[hit, "collision_in_map_s"], errors="coerce").to_numpy(float)
+    long_seen = seen & (in_map > SEEN_FOR_S)
+    share, ci = _wilson(int(seen.sum()), n)
+    long_share, long_ci = _wilson(int(long_seen.sum()), n)
+    return {"collisions": n, "what": {k: int((what == k).sum()) for k in COLLISION_KINDS},
+            "seen": int(seen.sum()), "seen_share": share, "seen_ci95": ci,
+            "seen_over_1s": int(long_seen.sum()), "seen_over_1s_share": long_share, "seen_over_1s_ci95": long_ci}
 
 
 def _point_entry(point: int, g: pd.DataFrame, factors: Sequence[_Factor]) -> dict[str, Any]:
@@ -414,6 +438,7 @@ def _point_entry(point: int, g: pd.DataFrame, factors: Sequence[_Factor]) -> dic
             common_error = sorted(tally.items(), key=lambda kv: (-kv[1], kv[0]))[0][0]
     wall = pd.to_numeric(g["wall_s"], errors="coerce").to_numpy(float) if "wall_s" in g.columns else np.empty(0)
     return {
+        "collisions": _collisions(g),
         "point": point,
         "case_id": str(first["case_id"]) if "case_id" in g.columns else None,
         "label": _point_label(values, factors),
@@ -753,6 +778,23 @@ def _markdown(s: dict[str, Any], images: Sequence[str]) -> str:
     lines += ["", "### Outcomes", ""]
     lines += _table(["#"] + names, [[p["point"]] + [p["outcomes"].get(o, 0) for o in names] for p in s["points"]],
                     "r" * (len(names) + 1))
+    if any(p.get("collisions") for p in s["points"]):
+        lines += ["", "### Collisions", "",
+                  "What each collision struck (the nearest surface's class and material), and how many struck an "
+                  "obstacle the vehicle's map already held (a LIDAR return on it within the map's obstacle band "
+                  f"before the collision), at all and for more than {SEEN_FOR_S:g} s (about the time to turn away), "
+                  "with Wilson 95% intervals.", ""]
+        rows = []
+        for p in s["points"]:
+            c = p.get("collisions")
+            if not c:
+                continue
+            rows.append([p["point"], c["collisions"]] + [c["what"][k] for k in COLLISION_KINDS]
+                        + [f"{c['seen']} ({_pct_ci(c['seen_share'], c['seen_ci95'])})",
+                           f"{c['seen_over_1s']} ({_pct_ci(c['seen_over_1s_share'], c['seen_over_1s_ci95'])})"])
+        lines += _table(["#", "collisions"] + list(COLLISION_KINDS) + ["in the map before",
+                                                                        f"for more than {SEEN_FOR_S:g} s"],
+                        rows, "rrrrrrrr")
     lines += [""] + [f"![{Path(name).stem}]({name})" for name in images if name in ("success.png", "rates.png")]
 
     if s["paired"] is not None:
