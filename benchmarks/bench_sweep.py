@@ -137,15 +137,14 @@ def _paired_overhead(plan, configs) -> list[float]:
     from uasim.pipeline import run_flight, run_record
     import dask
 
-    from uasim.sweep.engine import _client, _close, _dask_config, _ThreadLimit, _warm, _warm_config, execute_run
+    from uasim.sweep.engine import _client, _close, _dask_config, _warm_config, _warm_worker, execute_run
     from uasim.threads import limited_threads
 
     with dask.config.set(_dask_config(2)):
         client, cluster = _client(1, None, 2)
     ratios = []
     try:
-        client.register_plugin(_ThreadLimit(), name=_ThreadLimit.name)
-        client.run(_warm, _warm_config(plan, 0))
+        client.run(_warm_worker, _warm_config(plan, 0))
         for c in configs[:2]:
             client.submit(execute_run, {"run_id": 0, "config": c, "run_fn": None}, pure=False).result()
         with limited_threads(1):

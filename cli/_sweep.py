@@ -93,20 +93,13 @@ def run(sweep_file, output, workers, scheduler, quiet) -> None:
 @click.argument("sweep_dir", metavar="DIR", type=click.Path(file_okay=False))
 def report(sweep_dir) -> None:
     """Gather DIR's finished runs into results.parquet / results.csv and write report.md and its plots."""
-    import json
     from pathlib import Path
 
-    from uasim.errors import InputError
-    from uasim.sweep.engine import gather_results
+    from uasim.sweep.engine import gather_results, read_sweep_meta
     from uasim.sweep.report import write_report
 
     folder = Path(sweep_dir)
-    try:
-        meta = json.loads((folder / "sweep.json").read_text())
-    except FileNotFoundError:
-        raise InputError(f"{sweep_dir!r} holds no sweep (no sweep.json); run 'uasim sweep run' into it first") from None
-    except (OSError, ValueError) as exc:
-        raise InputError(f"cannot read {str(folder / 'sweep.json')!r}: {exc}") from None
+    meta = read_sweep_meta(folder)
     results = gather_results(folder)
     write_report(results, meta, folder)
     click.echo(f"runs           {len(results)}/{meta.get('runs')}")

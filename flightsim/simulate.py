@@ -38,7 +38,7 @@ from uasim.config import check_choice, check_positive, check_range, from_mapping
 from uasim.errors import InputError
 from uasim.frames import world_from_body
 
-__all__ = ["OUTCOMES", "FlightResult", "SimConfig", "simulate", "sim_config_from_mapping"]
+__all__ = ["OUTCOMES", "FlightResult", "SimConfig", "check_mission_airspeed", "simulate", "sim_config_from_mapping"]
 
 OUTCOMES = ("completed", "collision", "energy_exhausted", "stall", "timeout")
 
@@ -223,6 +223,21 @@ def _plain(value):
     return str(value)
 
 
+def check_mission_airspeed(aircraft: Aircraft, mission: Mission, total_mass_kg: float, site_altitude_m: float) -> float:
+    """The airspeed the mission flies (its own, or the aircraft's cruise), m/s; InputError if it is at or
+    below the level-flight stall speed at ``total_mass_kg`` (sensors included) and the start's air density."""
+    airspeed = mission.airspeed_mps if mission.airspeed_mps is not None else aircraft.airspeed_mps
+    rho0 = density_scalar_kg_m3(site_altitude_m + mission.origin_m[2])
+    v_stall = aircraft.stall_speed_mps(total_mass_kg, rho0)
+    if airspeed <= v_stall:
+        raise InputError(
+            f"airspeed_mps {airspeed!r} is below the stall speed {v_stall:.2f} m/s of aircraft {aircraft.name!r} "
+            f"at total mass {total_mass_kg:.3f} kg (sensors included) and air density {rho0:.3f} kg/m^3; "
+            f"choose airspeed_mps > {v_stall:.2f}"
+        )
+    return airspeed
+
+
 def simulate(
     aircraft: Aircraft,
     mission: Mission,
@@ -278,16 +293,8 @@ def simulate(
                + [_sensor_entry(s, s.type) for s in nav_sensors])
     total_mass = aircraft.mass_kg + sum(s["mass_kg"] for s in sensors)
     sensor_power = sum(s["power_w"] for s in sensors)
-    airspeed = mission.airspeed_mps if mission.airspeed_mps is not None else aircraft.airspeed_mps
+    airspeed = check_mission_airspeed(aircraft, mission, total_mass, config.site_altitude_m)
     x0, y0, z0 = mission.origin_m
-    rho0 = density_scalar_kg_m3(config.site_altitude_m + z0)
-    v_stall = aircraft.stall_speed_mps(total_mass, rho0)
-    if airspeed <= v_stall:
-        raise InputError(
-            f"airspeed_mps {airspeed!r} is below the stall speed {v_stall:.2f} m/s of aircraft {aircraft.name!r} "
-            f"at total mass {total_mass:.3f} kg (sensors included) and air density {rho0:.3f} kg/m^3; "
-            f"choose airspeed_mps > {v_stall:.2f}"
-        )
     model = PointMassModel(
         aircraft, total_mass_kg=total_mass, sensor_power_w=sensor_power, site_altitude_m=config.site_altitude_m,
         bank_lag_s=config.bank_lag_s, airspeed_lag_s=config.airspeed_lag_s,

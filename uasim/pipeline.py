@@ -87,6 +87,27 @@ def seed_streams(seed: int) -> tuple[int, int]:
     return derive_seed(forest_child), derive_seed(noise_child)
 
 
+def _set_seeds(config, seed, forest_seed, noise_seed, forest) -> None:
+    """Check and set a FlyConfig's seeds and what they resolve to: ``forest_config`` (``forest``, a
+    ForestConfig or None for a scene, with its seed), ``forest_seed_used`` and ``noise_seed_used``."""
+    set_ = lambda k, v: object.__setattr__(config, k, v)  # noqa: E731 (frozen dataclass)
+    seed = _check_seed("seed", seed)
+    forest_default, noise_default = seed_streams(seed)
+    set_("seed", seed)
+    set_("forest_seed", None if forest_seed is None else _check_seed("forest_seed", forest_seed))
+    set_("noise_seed", None if noise_seed is None else _check_seed("noise_seed", noise_seed))
+    if forest is None:
+        if forest_seed is not None:
+            raise InputError(f"forest_seed applies to generated forests; this run flies the scene {str(config.scene)!r}")
+        set_("forest_config", None)
+        set_("forest_seed_used", None)
+    else:
+        used = forest_default if forest_seed is None else config.forest_seed
+        set_("forest_config", dataclasses.replace(forest, seed=used))
+        set_("forest_seed_used", used)
+    set_("noise_seed_used", noise_default if noise_seed is None else config.noise_seed)
+
+
 def _fields(obj) -> dict[str, Any]:
     """A config dataclass's init fields, shallow (nested configs and tuples stay as they are)."""
     return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj) if f.init}
@@ -184,16 +205,13 @@ class FlyConfig:
 
     def __post_init__(self) -> None:
         from flightsim.aircraft import load_aircraft
-        from flightsim.atmosphere import density_scalar_kg_m3
         from flightsim.mission import load_mission
-        from flightsim.simulate import SimConfig, sim_config_from_mapping
+        from flightsim.simulate import SimConfig, check_mission_airspeed, sim_config_from_mapping
         from forestgen.forest import ForestConfig
         from uasim.config import from_mapping
 
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
-        seed = _check_seed("seed", self.seed)
-        set_("seed", seed)
-        forest_default, noise_default = seed_streams(seed)
+        _check_seed("seed", self.seed)  # a bad seed is reported before anything else (set with the others below)
         for name in ("sensor_overrides", "aircraft_overrides", "mission_overrides"):
             set_(name, _check_overrides(name, getattr(self, name)))
         for name, value in self.sensor_overrides.items():  # the names are checked against the suite below
@@ -204,11 +222,9 @@ class FlyConfig:
         if self.scene is not None:
             if self.forest is not None:
                 raise InputError("give a scene or a forest to generate, not both")
-            if self.forest_seed is not None:
-                raise InputError(f"forest_seed applies to generated forests; this run flies the scene {str(self.scene)!r}")
             if not Path(self.scene).is_file():
                 raise InputError(f"scene file {str(self.scene)!r} does not exist")
-            set_("forest_config", None)
+            forest = None
         else:
             forest = self.forest
             if forest is None:
@@ -223,11 +239,7 @@ class FlyConfig:
                 raise InputError(
                     f"the forest's seed is drawn from the run seed; give forest_seed={forest.seed} to fly that forest"
                 )
-            forest_seed = forest_default if self.forest_seed is None else _check_seed("forest_seed", self.forest_seed)
-            set_("forest_config", dataclasses.replace(forest, seed=forest_seed))
-        set_("forest_seed_used", None if self.forest_config is None else self.forest_config.seed)
-        set_("noise_seed_used",
-             noise_default if self.noise_seed is None else _check_seed("noise_seed", self.noise_seed))
+        _set_seeds(self, self.seed, self.forest_seed, self.noise_seed, forest)
 
         if self.sim is None:
             sim = SimConfig()
@@ -268,36 +280,15 @@ class FlyConfig:
         # speed at the suite's total mass (a scene's bounds are checked once it is loaded).
         if self.forest_config is not None:
             mission.check_inside(self.forest_config.bounds_m)
-        airspeed = mission.airspeed_mps if mission.airspeed_mps is not None else aircraft.airspeed_mps
-        total = self.total_mass_kg
-        rho = density_scalar_kg_m3(sim.site_altitude_m + mission.origin_m[2])
-        v_stall = aircraft.stall_speed_mps(total, rho)
-        if airspeed <= v_stall:
-            raise InputError(
-                f"airspeed_mps {airspeed!r} is below the stall speed {v_stall:.2f} m/s of aircraft "
-                f"{aircraft.name!r} at total mass {total:.3f} kg (sensors included) and air density "
-                f"{rho:.3f} kg/m^3; choose airspeed_mps > {v_stall:.2f}"
-            )
+        check_mission_airspeed(aircraft, mission, self.total_mass_kg, sim.site_altitude_m)
 
     def with_seeds(self, seed: int, *, forest_seed: int | None = None, noise_seed: int | None = None) -> FlyConfig:
         """This flight with other seeds, without resolving its names and files again (a sweep builds
         each design point once and sends it to workers that may not see the same files)."""
         import copy
 
-        seed = _check_seed("seed", seed)
-        forest_default, noise_default = seed_streams(seed)
         out = copy.copy(self)
-        set_ = lambda k, v: object.__setattr__(out, k, v)  # noqa: E731 (frozen dataclass)
-        set_("seed", seed)
-        set_("forest_seed", None if forest_seed is None else _check_seed("forest_seed", forest_seed))
-        set_("noise_seed", None if noise_seed is None else _check_seed("noise_seed", noise_seed))
-        if self.forest_config is not None:
-            used = forest_default if forest_seed is None else out.forest_seed
-            set_("forest_config", dataclasses.replace(self.forest_config, seed=used))
-            set_("forest_seed_used", used)
-        elif forest_seed is not None:
-            raise InputError(f"forest_seed applies to generated forests; this run flies the scene {str(self.scene)!r}")
-        set_("noise_seed_used", noise_default if noise_seed is None else out.noise_seed)
+        _set_seeds(out, seed, forest_seed, noise_seed, self.forest_config)
         return out
 
     # -- what is known before any flight ---------------------------------------------------------

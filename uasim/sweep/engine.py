@@ -42,14 +42,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from distributed import WorkerPlugin
-
 from uasim import __version__
 from uasim.errors import InputError
 from uasim.fileio import atomic_path
 
-__all__ = ["RESULT_COLUMNS", "SweepOutcome", "execute_run", "gather_results", "planned_config", "run_sweep",
-           "sweep_meta"]
+__all__ = ["RESULT_COLUMNS", "SweepOutcome", "execute_run", "gather_results", "planned_config", "read_sweep_meta",
+           "run_sweep", "sweep_meta"]
 
 # What a task returns beyond the run record.
 TASK_COLUMNS = ("run_id", "wall_s", "error", "attempts")
@@ -138,17 +136,6 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
     row = {c: record.get(c, math.nan) for c in _part_columns()}
     row.update(run_id=int(payload["run_id"]), wall_s=time.perf_counter() - t0, error="", attempts=1)
     return row
-
-
-class _ThreadLimit(WorkerPlugin):
-    """Worker plugin: one thread per pool in every worker, local or remote (uasim.threads)."""
-
-    name = "uasim-thread-limit"
-
-    def setup(self, worker=None) -> None:
-        from uasim.threads import limit_threads
-
-        limit_threads(1)
 
 
 def _attempts_on_scheduler(dask_scheduler=None, keys=()) -> dict[str, int]:
@@ -276,6 +263,18 @@ def gather_results(out_dir: str | os.PathLike, *, write: bool = True):
     return results
 
 
+def read_sweep_meta(out_dir: str | os.PathLike) -> dict[str, Any]:
+    """The sweep.json of the sweep folder ``out_dir`` (what :func:`sweep_meta` wrote); InputError if the
+    folder holds no sweep or the file cannot be read."""
+    meta_path = Path(out_dir) / "sweep.json"
+    try:
+        return json.loads(meta_path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{str(out_dir)!r} holds no sweep (no sweep.json); run 'uasim sweep run' into it first") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read {str(meta_path)!r}: {exc}") from None
+
+
 def planned_config(out_dir: str | os.PathLike, run_id: int):
     """The FlyConfig of run ``run_id`` of the sweep in ``out_dir``, rebuilt from its sweep.json; refused
     if the files it names have changed so that the plan is no longer the one that was run."""
@@ -283,14 +282,8 @@ def planned_config(out_dir: str | os.PathLike, run_id: int):
     from uasim.sweep.spec import spec_from_dict
 
     out_dir = Path(out_dir)
-    meta_path = out_dir / "sweep.json"
-    try:
-        meta = json.loads(meta_path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{str(out_dir)!r} holds no sweep (no sweep.json)") from None
-    except (OSError, ValueError) as exc:
-        raise InputError(f"cannot read {str(meta_path)!r}: {exc}") from None
-    plan = build_plan(spec_from_dict(meta["spec"], source=str(meta_path)))
+    meta = read_sweep_meta(out_dir)
+    plan = build_plan(spec_from_dict(meta["spec"], source=str(out_dir / "sweep.json")))
     if plan.sweep_id != meta.get("sweep_id"):
         raise InputError(f"the files the sweep in {str(out_dir)!r} names have changed since it ran (plan id "
                          f"{plan.sweep_id}, was {meta.get('sweep_id')}); its runs cannot be flown again as they were")
@@ -379,6 +372,10 @@ def _warm(config) -> float:
 
 def _dask_config(max_retries: int) -> dict[str, Any]:
     """The Dask settings of a sweep's own cluster (``with dask.config.set(...)`` around its life)."""
+    # distributed adds its defaults to dask's config when first imported: that must happen before the
+    # settings are entered, or leaving them would take the defaults away with them.
+    import distributed  # noqa: F401
+
     from uasim.threads import thread_env
 
     # A worker holds only the task it runs (saturation 1.0 with one thread): when it dies, only that
@@ -391,6 +388,15 @@ def _dask_config(max_retries: int) -> dict[str, Any]:
             "distributed.scheduler.worker-saturation": 1.0,
             "distributed.nanny.pre-spawn-environ": thread_env(1),
             "distributed.admin.tick.limit": "10s"}
+
+
+def _warm_worker(config) -> float:
+    """:func:`_warm` on a worker, with its thread pools capped first (as :func:`execute_run` does), so
+    the first kernels load their pools with one thread."""
+    from uasim.threads import limit_threads
+
+    limit_threads(1)
+    return _warm(config)
 
 
 def _client(workers: int | None, scheduler: str | None, max_retries: int):
@@ -522,10 +528,9 @@ def run_sweep(
                 warming.join()
         phases["cluster_and_warm_up_here"] = time.perf_counter() - t0
         try:
-            client.register_plugin(_ThreadLimit(), name=_ThreadLimit.name)
             t0 = time.perf_counter()
             if warm is not None:
-                client.run(_warm, warm)
+                client.run(_warm_worker, warm)
             phases["warm_up_workers"] = time.perf_counter() - t0
             n_workers = max(1, sum(client.nthreads().values())) if scheduler is not None else (workers or os.cpu_count() or 1)
             ran, ok = _run_tasks(client, plan, todo, out_dir, run_fn, window or 2 * n_workers, progress,
