@@ -18,10 +18,15 @@ import click
 @click.option("--forest-seed", type=int, default=None,
               help="Seed of the generated forest (as `uasim forest generate --seed`) [default: from --seed].")
 @click.option("--noise-seed", type=int, default=None, help="Seed of the sensor noise and wind [default: from --seed].")
+@click.option("--avoidance", type=click.Choice(["receding-horizon", "arc-fan", "none"]), default=None,
+              help="Obstacle avoidance on the vehicle's map [default: receding-horizon].")
+@click.option("--feasibility", is_flag=True,
+              help="First ask the feasibility reference whether any path through the mission exists.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.option("-o", "--output", "output", default=None, type=click.Path(file_okay=False),
               help="Report folder [default: runs/<timestamp>].")
-def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_seed, quiet, output) -> None:
+def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_seed, avoidance, feasibility, quiet,
+        output) -> None:
     """Fly a mission and write summary.json, trajectory.csv, lidar_map.ply, map.png and power.png."""
     import time
     from pathlib import Path
@@ -32,10 +37,14 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
     out = Path(output) if output else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     if out.exists() and not out.is_dir():
         raise InputError(f"output {str(out)!r} exists and is not a directory")
+    sim = {}
+    if guidance is not None:
+        sim["guidance"] = {"lateral": guidance}
+    if avoidance is not None:
+        sim["avoidance"] = {"enabled": False} if avoidance == "none" else {"method": avoidance}
     config = FlyConfig(scene=scene, mission=mission, aircraft=aircraft,
                        sensors=tuple(sensors) if sensors else DEFAULT_SENSORS, seed=seed,
-                       forest_seed=forest_seed, noise_seed=noise_seed,
-                       sim={"guidance": {"lateral": guidance}} if guidance is not None else None)
+                       forest_seed=forest_seed, noise_seed=noise_seed, sim=sim or None, feasibility=feasibility)
     if out == Path("runs") / out.name:
         out.parent.mkdir(exist_ok=True)
 
@@ -53,6 +62,15 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
     click.echo(f"energy used        {s['energy_used_j'] / 3600:.2f} Wh (sensors {s['sensor_energy_j'] / 3600:.2f} Wh)")
     click.echo(f"distance, duration {s['distance_m']:.0f} m, {s['duration_s']:.1f} s")
     click.echo(f"min clearance      {s['min_clearance_m']:.2f} m; avoidance manoeuvres {s['avoidance_maneuvers']}")
+    if s.get("collision"):
+        c = s["collision"]
+        when = "" if c["in_map_before_s"] is None else f", {c['in_map_before_s']:.1f} s before"
+        click.echo(f"collision          {c['what']} at t = {c['t_s']:.1f} s; "
+                   + (f"in the map{when}" if c["in_map"] else "not in the map"))
+    if s.get("feasibility"):
+        f = s["feasibility"]
+        path = "" if f["path_length_m"] is None else f" (reference path {f['path_length_m']:.0f} m, {f['path_time_s']:.0f} s)"
+        click.echo(f"feasible           {f['feasible']}{path}")
     frac = s["map"].get("fraction_detected")
     if frac is not None:
         click.echo(f"trees detected     {s['map']['trees_detected']}/{s['map']['trees_in_range']} in range ({frac:.0%}), "

@@ -31,15 +31,21 @@ from scipy.spatial import cKDTree
 from flightsim.atmosphere import G0_MPS2
 from flightsim.mapping import OccupancyGrid
 from uasim._numba import numba
-from uasim.config import check_positive, check_range
+from uasim.config import check_choice, check_positive, check_range
 from uasim.errors import InputError
 
-__all__ = ["ArcAvoidance", "AvoidanceConfig", "predict_arcs"]
+__all__ = ["AVOIDANCE_METHODS", "ArcAvoidance", "AvoidanceConfig", "predict_arcs"]
+
+AVOIDANCE_METHODS = ("receding-horizon", "arc-fan")
 
 
 @dataclass(frozen=True)
 class AvoidanceConfig:
-    """Settings of the arc avoidance (SI units).
+    """Settings of the avoidance (SI units).
+
+    ``method``: ``"receding-horizon"`` (:mod:`flightsim.planner`, settings in ``SimConfig.planner``)
+    or ``"arc-fan"`` (this module's one-step arc choice, the simple option kept for comparison).
+    ``margin_m``, ``hysteresis_m`` and ``rate_hz`` apply to both; the rest to the arc fan:
 
     ``n_arcs`` bank values evenly spaced over [-max_bank, +max_bank] (odd, so wings level is one),
     each held ``arc_s`` (s) then straight for ``straight_s`` (s), sampled every ``sample_spacing_m``
@@ -49,6 +55,7 @@ class AvoidanceConfig:
     """
 
     enabled: bool = True
+    method: str = "receding-horizon"
     n_arcs: int = 13
     arc_s: float = 2.5
     straight_s: float = 1.5
@@ -60,6 +67,7 @@ class AvoidanceConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise InputError(f"enabled must be true or false, got {self.enabled!r}")
+        check_choice("method", self.method, AVOIDANCE_METHODS)
         if isinstance(self.n_arcs, bool) or not isinstance(self.n_arcs, int) or self.n_arcs < 3 or self.n_arcs % 2 == 0:
             raise InputError(f"n_arcs must be an odd integer >= 3, got {self.n_arcs!r}")
         object.__setattr__(self, "arc_s", check_positive("arc_s", self.arc_s))

@@ -200,6 +200,11 @@ class WaypointGuidance:
         return self._route[min(self.index, len(self._route) - 1)]
 
     @property
+    def next_target_m(self) -> tuple[float, float, float] | None:
+        """The target after the current one (x, y, z) in metres, ``None`` on the last leg."""
+        return self._route[self.index + 1] if self.index + 1 < len(self._route) else None
+
+    @property
     def leg_start_xy_m(self) -> tuple[float, float]:
         """Start (x, y) of the current leg: the previous target, or the mission start."""
         return self._prev_xy

@@ -225,6 +225,23 @@ class OccupancyGrid:
         iy, ix = np.nonzero(self.log_odds > self.l_occupied)
         return self.cell_centers_m(ix, iy)
 
+    def write_cells(self, ix, iy, *, occupied: bool) -> None:
+        """Set cells ``ix``, ``iy`` (integer arrays, on the grid) to certainty: log odds ``l_max`` when
+        ``occupied``, else ``l_min``. For sensors that know the geometry (the oracle), not for scans."""
+        ix = np.asarray(ix, dtype=np.int64).reshape(-1)
+        iy = np.asarray(iy, dtype=np.int64).reshape(-1)
+        if ix.shape != iy.shape:
+            raise InputError(f"ix and iy must have the same length, got {ix.shape[0]} and {iy.shape[0]}")
+        if ix.size == 0:
+            return
+        if ix.min() < 0 or iy.min() < 0 or ix.max() >= self.nx or iy.max() >= self.ny:
+            raise InputError(f"cells must lie on the {self.nx} x {self.ny} grid")
+        grid = self._grid()
+        grid[iy * self._stride + ix] = np.float32(self.l_max if occupied else self.l_min)
+        if occupied:
+            self._blocks[iy // _BLOCK, ix // _BLOCK] = True
+            self.obstacle_hits += int(ix.size)
+
     # -- update ---------------------------------------------------------------------------------------
     def update(self, scan: RangeScan) -> None:
         """Fold one scan into the map: hits near the flight level occupied, the cells before them free.

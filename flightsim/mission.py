@@ -32,9 +32,12 @@ import numpy as np
 from uasim.config import check_finite, check_positive, from_mapping, load_toml
 from uasim.errors import InputError
 
-__all__ = ["MISSION_DIR", "Mission", "SurveyConfig", "default_mission", "lawnmower", "list_missions", "load_mission"]
+__all__ = ["ALTITUDE_MARGIN_M", "MISSION_DIR", "Mission", "SurveyConfig", "default_mission", "lawnmower", "list_missions", "load_mission"]
 
 MISSION_DIR = Path(__file__).parent / "data" / "missions"
+
+# Half-width (m) of the default altitude band around each leg's altitudes.
+ALTITUDE_MARGIN_M = 3.0
 
 # Guard against a survey spacing that is tiny for its rectangle (a typo such as 0.4 for 40).
 _MAX_SURVEY_LINES = 10_000
@@ -67,7 +70,11 @@ class Mission:
     ``start_m``: the start position; ``None`` starts at the first waypoint. ``start_heading_deg``:
     initial heading, counter-clockwise from east; ``None`` points at the first target.
     ``max_duration_s``: the run ends as ``timeout`` after this; ``None`` allows three times the
-    route's flight time plus two minutes.
+    route's flight time plus two minutes. ``altitude_band_m``: (lo, hi) altitudes (m) the vehicle
+    must stay between for the whole mission; ``None`` gives each leg the band from the lower of its two
+    end altitudes minus :data:`ALTITUDE_MARGIN_M` to the higher plus it (each waypoint's altitude
+    +- 3 m). Leaving the band ends the run as ``altitude_violation``, so no planner completes an
+    under-canopy mission by flying above the trees.
     """
 
     waypoints_m: tuple[tuple[float, float, float], ...]
@@ -77,6 +84,7 @@ class Mission:
     start_m: tuple[float, float, float] | None = None
     start_heading_deg: float | None = None
     max_duration_s: float | None = None
+    altitude_band_m: tuple[float, float] | None = None
     name: str = "mission"
 
     def __post_init__(self) -> None:
@@ -100,8 +108,38 @@ class Mission:
             object.__setattr__(self, "start_heading_deg", check_finite("start_heading_deg", self.start_heading_deg))
         if self.max_duration_s is not None:
             object.__setattr__(self, "max_duration_s", check_positive("max_duration_s", self.max_duration_s))
+        if self.altitude_band_m is not None:
+            band = np.asarray(self.altitude_band_m, dtype=float) if _is_numeric_seq(self.altitude_band_m) else None
+            if band is None or band.shape != (2,) or not np.all(np.isfinite(band)) or not band[0] < band[1]:
+                raise InputError(
+                    f"altitude_band_m must be [lo_m, hi_m] with lo_m < hi_m, got {self.altitude_band_m!r}"
+                )
+            object.__setattr__(self, "altitude_band_m", (float(band[0]), float(band[1])))
+            outside = [(label, p) for label, p in self._labelled_points() if not band[0] <= p[2] <= band[1]]
+            if outside:
+                label, p = outside[0]
+                raise InputError(
+                    f"{label} altitude {p[2]!r} m is outside altitude_band_m [{band[0]:g}, {band[1]:g}]"
+                )
         if not isinstance(self.name, str) or not self.name:
             raise InputError(f"name must be a non-empty string, got {self.name!r}")
+
+    def _labelled_points(self) -> list[tuple[str, tuple[float, float, float]]]:
+        labelled = [(f"waypoint {i + 1}", p) for i, p in enumerate(self.waypoints_m)]
+        if self.start_m is not None:
+            labelled.insert(0, ("start_m", self.start_m))
+        return labelled
+
+    def altitude_bands_m(self) -> np.ndarray:
+        """(K, 2) the (lo, hi) altitude band (m) of each leg, leg k ending at ``route_m()[k]``: the
+        mission's ``altitude_band_m``, or each leg's end altitudes -+ :data:`ALTITUDE_MARGIN_M`."""
+        route = self.route_m()
+        if self.altitude_band_m is not None:
+            return np.tile(np.asarray(self.altitude_band_m, dtype=float), (route.shape[0], 1))
+        z = np.concatenate([[self.origin_m[2]], route[:, 2]])
+        lo = np.minimum(z[:-1], z[1:]) - ALTITUDE_MARGIN_M
+        hi = np.maximum(z[:-1], z[1:]) + ALTITUDE_MARGIN_M
+        return np.column_stack([lo, hi])
 
     @property
     def origin_m(self) -> tuple[float, float, float]:
@@ -158,10 +196,7 @@ class Mission:
             raise InputError(f"bounds_m must be (xmin, ymin, xmax, ymax) in metres, got {bounds_m!r}")
         xmin, ymin, xmax, ymax = b.tolist()
         shown = f"[{xmin:g}, {ymin:g}, {xmax:g}, {ymax:g}] (xmin, ymin, xmax, ymax in m)"
-        labelled = [(f"waypoint {i + 1}", p) for i, p in enumerate(self.waypoints_m)]
-        if self.start_m is not None:
-            labelled.insert(0, ("start_m", self.start_m))
-        for label, (x, y, z) in labelled:
+        for label, (x, y, z) in self._labelled_points():
             if not (xmin <= x <= xmax and ymin <= y <= ymax):
                 raise InputError(f"{label} ({x!r}, {y!r}, {z!r}) is outside the scene bounds {shown}")
 

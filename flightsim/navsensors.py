@@ -177,8 +177,13 @@ def _from_file(path: Path, source: str) -> NavSensorConfig:
     kind = data.get("type")
     if kind is None:
         raise InputError(f"missing key 'type' in {source}; set type to one of: {', '.join(NAV_SENSOR_TYPES)}")
+    if kind == "oracle":
+        from flightsim.oracle import OracleConfig
+
+        data.setdefault("name", path.stem)
+        return from_mapping(OracleConfig, data, source=source)
     if kind not in _CLASSES:
-        raise InputError(f"unknown type {kind!r} in {source}; choose one of: {', '.join(NAV_SENSOR_TYPES)}")
+        raise InputError(f"unknown type {kind!r} in {source}; choose one of: {', '.join(NAV_SENSOR_TYPES + ('oracle',))}")
     data.setdefault("name", path.stem)
     return from_mapping(_CLASSES[kind], data, source=source)
 

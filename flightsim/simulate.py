@@ -11,8 +11,9 @@ One run flies an :class:`~flightsim.aircraft.Aircraft` carrying a sensor suite t
 
 The sensor suite is a design variable: every sensor's mass adds to the vehicle's and its power to
 P_sensor. A run ends as ``completed`` (every target reached), ``collision`` (clearance below the
-collision radius, half the span by default), ``stall`` (C_L above ``cl_max``), ``energy_exhausted``
-(on-board energy down to the reserve) or ``timeout``. SI units; ENU world frame.
+collision radius, half the span by default), ``altitude_violation`` (outside the mission's altitude
+band for the leg being flown), ``stall`` (C_L above ``cl_max``), ``energy_exhausted`` (on-board
+energy down to the reserve) or ``timeout``. SI units; ENU world frame.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from flightsim.guidance import GuidanceConfig, WaypointGuidance
 from flightsim.mapping import OccupancyGrid
 from flightsim.mission import Mission
 from flightsim.navsensors import Gnss, GnssConfig, Imu, ImuConfig, body_rates_and_specific_force
+from flightsim.planner import PlannerConfig, RecedingHorizonPlanner
 from flightsim.protocols import ClearanceQuery, RangeSensor
 from flightsim.trajectory import TRAJECTORY_COLUMNS
 from flightsim.wind import Wind, WindConfig
@@ -40,7 +42,7 @@ from uasim.frames import world_from_body
 
 __all__ = ["OUTCOMES", "FlightResult", "SimConfig", "check_mission_airspeed", "simulate", "sim_config_from_mapping"]
 
-OUTCOMES = ("completed", "collision", "energy_exhausted", "stall", "timeout")
+OUTCOMES = ("completed", "collision", "altitude_violation", "energy_exhausted", "stall", "timeout")
 
 _TWO_PI = 2.0 * math.pi
 
@@ -50,7 +52,8 @@ class SimConfig:
     """Settings of one simulated flight (SI units).
 
     ``dt_s``: integration step (s); ``integrator``: ``"rk4"`` or ``"euler"``; ``guidance`` /
-    ``avoidance``: their configs (``avoidance.enabled = False`` flies the guidance alone);
+    ``avoidance`` / ``planner``: their configs (``avoidance.enabled = False`` flies the guidance alone,
+    ``avoidance.method`` picks the receding-horizon planner, set by ``planner``, or the arc fan);
     ``map_resolution_m``: occupancy cell size (m); ``map_bounds_m``: (xmin, ymin, xmax, ymax) of the
     map, ``None`` for the route's bounding box padded by the sensor range and a few turn radii;
     ``obstacle_band_m``: height band (m) around the sensor within which hits are obstacles;
@@ -69,6 +72,7 @@ class SimConfig:
     integrator: str = "rk4"
     guidance: GuidanceConfig = GuidanceConfig()
     avoidance: AvoidanceConfig = AvoidanceConfig()
+    planner: PlannerConfig = PlannerConfig()
     map_resolution_m: float = 0.5
     map_bounds_m: tuple[float, float, float, float] | None = None
     obstacle_band_m: float = 5.0
@@ -89,6 +93,8 @@ class SimConfig:
             raise InputError(f"guidance must be a GuidanceConfig, got {type(self.guidance).__name__}")
         if not isinstance(self.avoidance, AvoidanceConfig):
             raise InputError(f"avoidance must be an AvoidanceConfig, got {type(self.avoidance).__name__}")
+        if not isinstance(self.planner, PlannerConfig):
+            raise InputError(f"planner must be a PlannerConfig, got {type(self.planner).__name__}")
         if not isinstance(self.wind, WindConfig):
             raise InputError(f"wind must be a WindConfig, got {type(self.wind).__name__}")
         object.__setattr__(self, "map_resolution_m", check_positive("map_resolution_m", self.map_resolution_m))
@@ -119,7 +125,8 @@ class SimConfig:
 
 
 # The nested configs of a SimConfig, by field name: a mapping given for one of them builds that class.
-_SIM_PARTS = {"guidance": GuidanceConfig, "avoidance": AvoidanceConfig, "wind": WindConfig}
+_SIM_PARTS = {"guidance": GuidanceConfig, "avoidance": AvoidanceConfig, "planner": PlannerConfig,
+              "wind": WindConfig}
 
 
 def sim_config_from_mapping(data, *, source: str = "sim", base: SimConfig | None = None) -> SimConfig:
@@ -253,7 +260,9 @@ def simulate(
 ) -> FlightResult:
     """Fly ``mission`` with ``aircraft`` and the given sensors; return a :class:`FlightResult`.
 
-    ``range_sensors`` are :class:`~flightsim.protocols.RangeSensor` s (they build the map);
+    ``range_sensors`` are :class:`~flightsim.protocols.RangeSensor` s (they build the map; one with
+    an ``observe(grid, world_from_body, t_s, rng)`` method, such as
+    :class:`~flightsim.oracle.OracleSensor`, writes the map itself instead of returning scans);
     ``loads`` anything with ``name``, ``mass_kg`` and ``power_w`` (cameras,
     :class:`~flightsim.protocols.SensorLoad`); ``nav_sensors`` IMU / GNSS configs whose
     measurements are logged. All count in the mass and the sensor power. ``clearance`` is the true
@@ -300,6 +309,7 @@ def simulate(
         bank_lag_s=config.bank_lag_s, airspeed_lag_s=config.airspeed_lag_s,
     )
     route = mission.route_m()
+    bands = mission.altitude_bands_m().tolist()
     max_bank = aircraft.max_bank_rad
     guidance = WaypointGuidance(
         route, config=config.guidance, max_bank_rad=max_bank, acceptance_radius_m=mission.acceptance_radius_m,
@@ -316,8 +326,16 @@ def simulate(
         map_bounds = (pts[:, 0].min() - pad, pts[:, 1].min() - pad, pts[:, 0].max() + pad, pts[:, 1].max() + pad)
     grid = OccupancyGrid(map_bounds, config.map_resolution_m, obstacle_band_m=config.obstacle_band_m)
     avoid_cfg = config.avoidance
-    avoidance = (ArcAvoidance(grid, avoid_cfg, max_bank_rad=max_bank, collision_radius_m=r_collision)
-                 if avoid_cfg.enabled and range_sensors else None)
+    avoidance = None
+    if avoid_cfg.enabled and range_sensors:
+        if avoid_cfg.method == "arc-fan":
+            avoidance = ArcAvoidance(grid, avoid_cfg, max_bank_rad=max_bank, collision_radius_m=r_collision)
+        else:
+            avoidance = RecedingHorizonPlanner(grid, config.planner, max_bank_rad=max_bank,
+                                               collision_radius_m=r_collision, margin_m=avoid_cfg.margin_m,
+                                               hysteresis_m=avoid_cfg.hysteresis_m,
+                                               pursuit_gain=config.guidance.heading_kp)
+    plans_ahead = isinstance(avoidance, RecedingHorizonPlanner)
     max_duration = config.max_duration_s or mission.max_duration_s or (
         3.0 * mission.route_length_m() / airspeed + 120.0)
 
@@ -351,6 +369,8 @@ def simulate(
     # Each sensor fires at the first step at or after its next due time (s), so its mean rate is its own.
     sense_period = [1.0 / s.rate_hz for s in range_sensors]
     sense_due = [0.0] * len(range_sensors)
+    # Sensors that know the geometry (the oracle) write the map themselves instead of returning scans.
+    map_writers = [callable(getattr(s, "observe", None)) for s in range_sensors]
     nav_period = [1.0 / min(c.rate_hz, config.nav_log_rate_hz) for c in nav_sensors]
     nav_due = [0.0] * len(nav_sensors)
     t_tol = 1e-9 * dt
@@ -403,6 +423,9 @@ def simulate(
             if t >= sense_due[i] - t_tol:
                 sense_due[i] += sense_period[i]
                 pose = world_from_body(x, y, z, psi, gamma, phi_state)
+                if map_writers[i]:
+                    sensor.observe(grid, pose, t, sensor_rngs[i])
+                    continue
                 scan = sensor.sense(pose, t, sensor_rngs[i])
                 grid.update(scan)
                 if scan.hit.any():
@@ -419,9 +442,15 @@ def simulate(
         bank = bank_g
         if avoidance is not None:
             if step % avoid_every == 0:
-                avoid_bank, overriding = avoidance.decide(
-                    x, y, psi, v_air, bank_g, guidance.target_m, mission.acceptance_radius_m
-                )
+                if plans_ahead:
+                    avoid_bank, overriding = avoidance.decide(
+                        x, y, psi, v_air, bank_g, guidance.target_m, mission.acceptance_radius_m,
+                        next_target_xy_m=guidance.next_target_m,
+                    )
+                else:
+                    avoid_bank, overriding = avoidance.decide(
+                        x, y, psi, v_air, bank_g, guidance.target_m, mission.acceptance_radius_m
+                    )
             if overriding:
                 bank = avoid_bank
         cmd_bank, cmd_gamma = bank, gamma_c
@@ -461,6 +490,12 @@ def simulate(
             state[6] = airspeed
         step += 1
         nx_, ny_, nz_ = state[0], state[1], state[2]
+        lo_z, hi_z = bands[min(guidance.waypoints_reached, len(bands) - 1)]
+        if not lo_z <= nz_ <= hi_z:
+            outcome = "altitude_violation"
+            t = step * dt
+            distance += math.sqrt((nx_ - x) ** 2 + (ny_ - y) ** 2 + (nz_ - z) ** 2)
+            break
         moved = math.sqrt((nx_ - x) ** 2 + (ny_ - y) ** 2 + (nz_ - z) ** 2)
         distance += moved
         moved_since_query += moved

@@ -1625,6 +1625,18 @@ class Scene:
                 dist[far] = self._distance(again, float(dist[far].max()) if np.isfinite(dist[far]).all() else np.inf)
         return dist
 
+    def clearance_upto_m(self, points_w, upto_m: float) -> np.ndarray:
+        """float64 (N,): :meth:`clearance_m` where it is below ``upto_m`` (m); elsewhere some value at
+        least ``upto_m`` (inf if nothing is that near). Loads only the tiles within ``upto_m`` of the
+        points, so "is anything within this distance?" costs no more than the distance asks."""
+        points_w = _as_points("points_w", points_w)
+        upto = float(upto_m)
+        if not upto >= 0.0:
+            raise InputError(f"upto_m must be >= 0, got {upto_m!r}")
+        if len(points_w) == 0:
+            return np.zeros(0)
+        return self._distance(points_w, upto)
+
     def nearest_surface(self, points_w) -> NearestSurface:
         """The nearest surface point of each query point, with its labels (world ENU, metres).
 

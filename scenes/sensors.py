@@ -44,7 +44,7 @@ SENSOR_TYPES: dict[str, str] = {
     "camera": "scenes.camera:CameraConfig",
     "depth_camera": "scenes.camera:CameraConfig",
 }
-NAV_TYPES = ("imu", "gnss")  # loaded by flightsim.navsensors
+NAV_TYPES = ("imu", "gnss", "oracle")  # loaded by flightsim.navsensors
 PRESET_DIR = Path(__file__).resolve().parent / "data" / "sensors"
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 

@@ -48,7 +48,7 @@ __all__ = [
 
 # The embedded default suite: an IMU, the paper's 1-degree 2-D LIDAR and a camera (SWaP counted).
 DEFAULT_SENSORS = ("mems-imu", "generic-2d", "mv-global-shutter")
-NAV_TYPES = ("imu", "gnss")
+NAV_TYPES = ("imu", "gnss", "oracle")  # flightsim's own sensor types
 CAMERA_TYPES = ("camera", "depth_camera")
 # Seeds are stored as signed 64-bit integers (USD customLayerData, Parquet): 0 <= seed < 2**63.
 MAX_SEED = 2**63 - 1
@@ -174,6 +174,10 @@ class FlyConfig:
     ``aircraft_overrides = {"battery_wh": 100.0}``, ``mission_overrides = {"airspeed_mps": 16.0,
     "altitude_m": 15.0}`` (``altitude_m`` sets the z of every waypoint and of the start).
 
+    ``feasibility``: before the flight, ask the feasibility reference (:mod:`flightsim.feasibility`)
+    whether any path through the mission exists in the true geometry at the aircraft's turn radius,
+    keeping the collision radius plus the avoidance margin clear (``summary["feasibility"]``).
+
     Seeds (module docstring): ``seed`` drives everything; ``forest_seed`` (the generated forest's own
     seed) and ``noise_seed`` (sensor noise and wind) default to streams drawn from it and can be given
     to hold one fixed. A ForestConfig's own ``seed`` is not used: give ``forest_seed`` instead.
@@ -195,6 +199,7 @@ class FlyConfig:
     mission_overrides: Mapping[str, Any] | None = None
     forest_seed: int | None = None
     noise_seed: int | None = None
+    feasibility: bool = False
     aircraft_config: Any = field(init=False, repr=False, compare=False)
     mission_config: Any = field(init=False, repr=False, compare=False)
     sensor_configs: tuple = field(init=False, repr=False, compare=False)
@@ -212,6 +217,8 @@ class FlyConfig:
 
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         _check_seed("seed", self.seed)  # a bad seed is reported before anything else (set with the others below)
+        if not isinstance(self.feasibility, bool):
+            raise InputError(f"feasibility must be true or false, got {self.feasibility!r}")
         for name in ("sensor_overrides", "aircraft_overrides", "mission_overrides"):
             set_(name, _check_overrides(name, getattr(self, name)))
         for name, value in self.sensor_overrides.items():  # the names are checked against the suite below
@@ -323,6 +330,7 @@ class FlyConfig:
             "aircraft": _fields(self.aircraft_config),
             "sensors": [{"class": type(c).__name__, **_fields(c)} for c in self.sensor_configs],
             "sim": dataclasses.asdict(self.sim_config),
+            "feasibility": self.feasibility,
         })
 
     def case_id(self) -> str:
@@ -387,6 +395,7 @@ class FlightRun:
     lidar_hit_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # scan time of each hit
     nav_log: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # IMU/GNSS measurements by sensor
     timings_s: dict[str, float] = field(default_factory=dict)  # wall clock, not part of the results
+    reference_path_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # the feasibility path
 
 
 def _trees_near_hits(tree_index, hits_xy: np.ndarray, radius_m: float, k: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -472,15 +481,23 @@ def _surface_kind(class_name: str, material_name: str) -> str:
     return "other"
 
 
-def _collision_report(scene, result, obstacle_band_m: float) -> dict[str, Any] | None:
+def _collision_report(scene, result, obstacle_band_m: float, near_m: float) -> dict[str, Any] | None:
     """What a collision struck and whether the vehicle's map held it: None without a collision.
 
     ``t_s``, ``position_m``: where the run ended; ``what``: trunk | crown | ground | other (the class
     and material of the nearest surface; forestgen's Bark_* and Foliage_* materials, or words such as
     bark, leaf, needle in another tool's names); ``instance_id`` (the tree id in a forestgen forest);
-    ``surface_point_m``; ``in_map_before_s``: how long before the collision the first LIDAR return
-    landed on that obstacle within the map's obstacle band (the returns the occupancy grid takes in as
-    obstacles), None if none did; ``returns_on_obstacle``: how many such returns there were.
+    ``surface_point_m``: the point struck.
+
+    Whether the map held it is asked of the struck point, not of the whole tree: a 2-D scanner that
+    cuts a crown near its base maps a narrow outline while the vehicle strikes the crown's wider part
+    just above the scan plane, which the map never held. ``in_map``: a range return (within the map's
+    obstacle band) landed, or the map ends with an occupied cell, within ``near_m`` in plan of the
+    struck point (``near_m`` = the avoidance margin plus a map cell: anything that near, the planner's
+    margin was meant to keep clear of); ``in_map_before_s``: how long before the collision the first
+    such return landed (None if none did; a sensor that writes the map itself, the oracle, leaves no
+    returns); ``returns_on_obstacle`` / ``obstacle_in_map_before_s``: the returns on the struck
+    obstacle anywhere (same instance and class) and how long before the collision the first landed.
     """
     if result.outcome != "collision":
         return None
@@ -490,25 +507,38 @@ def _collision_report(scene, result, obstacle_band_m: float) -> dict[str, Any] |
     struck = scene.nearest_surface(where)
     cls, mat, inst = int(struck.class_id[0]), int(struck.material_id[0]), int(struck.instance_id[0])
     what = "other" if cls < 0 else _surface_kind(scene.class_names[cls], scene.materials[mat].name if mat >= 0 else "")
+    point = np.asarray(struck.point_w[0], float)
+    if not np.all(np.isfinite(point)):
+        point = where[0]
     hits, times = np.asarray(result.lidar_hits_w, float).reshape(-1, 3), np.asarray(result.lidar_hit_times_s, float)
-    seen_at = None
+    seen_at = near_at = None
     count = 0
-    if cls >= 0 and len(hits) and len(times) == len(hits):
-        labels = scene.nearest_surface(hits)
+    if len(hits) and len(times) == len(hits):
         z_vehicle = np.interp(times, traj["t_s"], traj["z_m"])
-        on = ((labels.instance_id == inst) & (labels.class_id == cls) & (labels.distance_m <= _ON_SURFACE_M)
-              & (np.abs(hits[:, 2] - z_vehicle) <= obstacle_band_m))
-        count = int(on.sum())
-        if count:
-            seen_at = float(times[on].min())
+        in_band = np.abs(hits[:, 2] - z_vehicle) <= obstacle_band_m
+        near = in_band & (np.hypot(hits[:, 0] - point[0], hits[:, 1] - point[1]) <= near_m)
+        if near.any():
+            near_at = float(times[near].min())
+        if cls >= 0:
+            labels = scene.nearest_surface(hits)
+            on = ((labels.instance_id == inst) & (labels.class_id == cls) & (labels.distance_m <= _ON_SURFACE_M)
+                  & in_band)
+            count = int(on.sum())
+            if count:
+                seen_at = float(times[on].min())
+    occ = result.grid.occupied_centers_near(float(point[0]), float(point[1]), near_m)
+    in_map = near_at is not None or bool(
+        occ.shape[0] and np.min(np.hypot(occ[:, 0] - point[0], occ[:, 1] - point[1])) <= near_m)
     return {
         "t_s": t_c,
         "position_m": [float(v) for v in where[0]],
         "what": what,
         "instance_id": inst,
-        "surface_point_m": [float(v) for v in struck.point_w[0]],
-        "in_map_before_s": None if seen_at is None else t_c - seen_at,
+        "surface_point_m": [float(v) for v in point],
+        "in_map": in_map,
+        "in_map_before_s": None if near_at is None else t_c - near_at,
         "returns_on_obstacle": count,
+        "obstacle_in_map_before_s": None if seen_at is None else t_c - seen_at,
     }
 
 
@@ -552,6 +582,7 @@ def _prepare_scene(scene, mission, aircraft, range_sensors) -> bool:
 
 
 def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
+    from flightsim.oracle import OracleConfig, OracleSensor
     from flightsim.protocols import SensorLoad
     from flightsim.simulate import simulate
     from scenes.lidar import LidarConfig, LidarRangeSensor
@@ -563,6 +594,8 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
     for c in sensor_configs:
         if isinstance(c, LidarConfig):
             range_sensors.append(LidarRangeSensor(scene, c))
+        elif isinstance(c, OracleConfig):
+            range_sensors.append(OracleSensor(scene, c))
         elif getattr(c, "type", None) in NAV_TYPES:
             nav.append(c)
         else:
@@ -572,6 +605,22 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
     t0 = time.perf_counter()
     _prepare_scene(scene, mission, aircraft, range_sensors)
     prepare_s = time.perf_counter() - t0
+    reference = None
+    if config.feasibility:
+        from flightsim.feasibility import FeasibilityConfig, check_feasibility
+        from flightsim.simulate import check_mission_airspeed
+
+        t1 = time.perf_counter()
+        sim_cfg = config.sim_config
+        r_col = sim_cfg.collision_radius_m if sim_cfg.collision_radius_m is not None else 0.5 * aircraft.span_m
+        reference = check_feasibility(
+            scene, mission,
+            airspeed_mps=check_mission_airspeed(aircraft, mission, config.total_mass_kg, sim_cfg.site_altitude_m),
+            max_bank_rad=aircraft.max_bank_rad, collision_radius_m=r_col,
+            config=FeasibilityConfig(margin_m=sim_cfg.avoidance.margin_m),
+        )
+        feasibility_s = time.perf_counter() - t1
+        t0 += feasibility_s
     result = simulate(
         aircraft, mission, range_sensors=range_sensors, loads=loads, nav_sensors=nav, clearance=scene,
         config=config.sim_config, rng=np.random.default_rng(sensor_seq), wind_rng=np.random.default_rng(wind_seq),
@@ -581,7 +630,9 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
     range_m = max((s.range_max_m for s in range_sensors), default=0.0)
     summary = dict(result.summary())
     summary["map"] = _map_statistics(scene.tree_table, result.trajectory, result.lidar_hits_w, range_m)
-    summary["collision"] = _collision_report(scene, result, config.sim_config.obstacle_band_m)
+    sim_cfg = config.sim_config
+    summary["collision"] = _collision_report(scene, result, sim_cfg.obstacle_band_m,
+                                             sim_cfg.avoidance.margin_m + sim_cfg.map_resolution_m)
     summary["aircraft"] = dataclasses.asdict(aircraft)
     summary["sensors"] = [
         {"name": c.name, "type": c.type, "mass_kg": float(c.mass_kg), "power_w": float(c.power_w)}
@@ -596,6 +647,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
         summary["forest"] = config.forest_config.to_dict()
     summary["mission"] = {"name": mission.name, "waypoints_m": [list(p) for p in mission.waypoints_m],
                           "start_m": list(mission.origin_m), "return_to_origin": mission.return_to_origin}
+    summary["feasibility"] = None if reference is None else reference.summary()
     summary["versions"] = _versions()
     return FlightRun(
         summary=summary,
@@ -610,13 +662,15 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
         sensor_range_m=range_m,
         forest_usd=forest_bytes,
         nav_log=dict(result.nav_log),
-        timings_s={"flight": flight_s, "prepare": prepare_s},
+        timings_s={"flight": flight_s, "prepare": prepare_s,
+                   **({} if reference is None else {"feasibility": reference.wall_s})},
+        reference_path_m=np.zeros((0, 3)) if reference is None else reference.path_m,
     )
 
 
 # The flat record of one run (run_record), in column order, with what each holds.
 RECORD_FIELDS: dict[str, str] = {
-    "outcome": "completed | collision | energy_exhausted | stall | timeout",
+    "outcome": "completed | collision | altitude_violation | energy_exhausted | stall | timeout",
     "waypoints_reached": "targets reached, the return to the start included",
     "waypoints_total": "targets of the route",
     "energy_used_j": "on-board energy used, J",
@@ -631,8 +685,13 @@ RECORD_FIELDS: dict[str, str] = {
     "maneuvers_per_km": "avoidance_maneuvers per km flown",
     "min_clearance_m": "smallest true clearance met, m (inf with nothing to hit)",
     "collision_what": "what a collision struck: trunk | crown | ground | other ('' without a collision)",
-    "collision_seen": "1 if the struck obstacle was in the vehicle's map before the collision, else 0",
-    "collision_in_map_s": "how long before the collision it entered the map, s (NaN if never or no collision)",
+    "collision_seen": "1 if the map held the struck point (a return or occupied cell within the avoidance margin "
+                      "plus a cell of it) before the collision, else 0",
+    "collision_in_map_s": "how long before the collision the first such return landed, s (NaN if none or no "
+                          "collision)",
+    "feasible": "the feasibility reference's answer: true | false | unknown ('' when not asked)",
+    "reference_length_m": "length of the reference path through the mission, m (NaN unless feasible)",
+    "reference_time_s": "its flight time at the mission airspeed, s (NaN unless feasible)",
     "map_detected_fraction": "share of the trees within sensor range of the path the LIDAR hit (NaN: none in range)",
     "trees_in_range": "trees within sensor range of the flown path",
     "trees_detected": "of those, trees with at least one LIDAR hit",
@@ -667,6 +726,8 @@ def run_record(run: FlightRun) -> dict[str, Any]:
     clearance = s["min_clearance_m"]
     collision = s.get("collision")
     seen_s = None if collision is None else collision.get("in_map_before_s")
+    seen = collision is not None and bool(collision.get("in_map"))
+    feas = s.get("feasibility")
     record = {
         "outcome": str(s["outcome"]),
         "waypoints_reached": int(s["waypoints_reached"]),
@@ -683,8 +744,11 @@ def run_record(run: FlightRun) -> dict[str, Any]:
         "maneuvers_per_km": int(s["avoidance_maneuvers"]) / km if km > 0 else nan,
         "min_clearance_m": float("inf") if clearance is None else float(clearance),
         "collision_what": "" if collision is None else str(collision["what"]),
-        "collision_seen": int(seen_s is not None),
+        "collision_seen": int(seen),
         "collision_in_map_s": nan if seen_s is None else float(seen_s),
+        "feasible": "" if feas is None else str(feas["feasible"]),
+        "reference_length_m": nan if feas is None or feas["path_length_m"] is None else float(feas["path_length_m"]),
+        "reference_time_s": nan if feas is None or feas["path_time_s"] is None else float(feas["path_time_s"]),
         "map_detected_fraction": nan if frac is None else float(frac),
         "trees_in_range": int(m.get("trees_in_range", 0)),
         "trees_detected": int(m.get("trees_detected", 0)),

@@ -50,6 +50,9 @@ def plot_map(path: str | Path, run) -> None:
     if len(hits):
         step = max(1, len(hits) // 200_000)
         ax.scatter(hits[::step, 0], hits[::step, 1], s=0.6, c="#1f5fd6", linewidths=0)
+    ref = np.asarray(getattr(run, "reference_path_m", np.zeros((0, 3)))).reshape(-1, 3)
+    if len(ref):
+        ax.plot(ref[:, 0], ref[:, 1], ls="--", lw=1.0, color="#9467bd")
     ax.plot(x, y, "k-", lw=1.2)
     ax.plot(route[:, 0], route[:, 1], "rx", ms=10, mew=2)
     ax.plot([run.origin_m[0]], [run.origin_m[1]], "r^", ms=10)
@@ -58,7 +61,13 @@ def plot_map(path: str | Path, run) -> None:
     if collision:
         cx, cy = collision["position_m"][:2]
         seen = collision.get("in_map_before_s")
-        note = f"collision: {collision['what']}, " + ("not in the map" if seen is None else f"in the map {seen:.1f} s before")
+        if not collision.get("in_map", seen is not None):
+            state = "not in the map"
+        elif seen is None:
+            state = "in the map"
+        else:
+            state = f"in the map {seen:.1f} s before"
+        note = f"collision: {collision['what']}, {state}"
         ax.plot([cx], [cy], marker="*", ms=18, color="#d62728", mec="k", mew=0.8, ls="")
         ax.annotate(note, (cx, cy), xytext=(8, -14), textcoords="offset points", fontsize=9, color="#d62728",
                     bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "#d62728", "alpha": 0.9})
@@ -76,6 +85,9 @@ def plot_map(path: str | Path, run) -> None:
                Line2D([], [], ls="", marker=".", ms=6, color="#1f5fd6"), Line2D([], [], color="k", lw=1.2),
                Line2D([], [], ls="", marker="x", ms=8, mew=2, color="r"), Line2D([], [], ls="", marker="^", ms=8, color="r")]
     labels = ["tree crowns (truth)", "trunks (truth)", "LIDAR hits", "flown path", "waypoints", "origin"]
+    if len(ref):
+        handles.append(Line2D([], [], ls="--", lw=1.0, color="#9467bd"))
+        labels.append("feasibility reference path")
     ax.legend(handles, labels, loc="upper right", fontsize=8, framealpha=0.9)
     fig.tight_layout()
     fig.savefig(path)

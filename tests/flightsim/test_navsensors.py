@@ -41,6 +41,9 @@ def test_presets_load_with_datasheet_values():
     assert imu.gyro_bias_instability_deg_h == 8.0
     assert gnss.horizontal_stddev_m == pytest.approx(2.5 / 1.1774, abs=0.01)  # 2.5 m CEP
     for c in presets.values():
+        if c.type == "oracle":  # the oracle baseline weighs and draws nothing by definition
+            assert c.mass_kg == 0 and c.power_w == 0 and c.rate_hz > 0
+            continue
         assert c.mass_kg > 0 and c.power_w > 0 and c.rate_hz > 0
     assert load_nav_sensor("mems-imu") == imu
 

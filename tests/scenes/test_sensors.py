@@ -124,7 +124,7 @@ def test_navigation_sensors_come_from_flightsim(tmp_path):
     nav = pytest.importorskip("flightsim.navsensors")
     for cfg in nav.list_presets():
         assert load_sensor(cfg.name) == cfg
-        assert sensor_summary(cfg)["type"] in ("imu", "gnss")
+        assert sensor_summary(cfg)["type"] in ("imu", "gnss", "oracle")
     import flightsim
 
     first = nav.list_presets()[0]

@@ -51,7 +51,7 @@ from uasim.fileio import atomic_path
 __all__ = ["summarise", "write_report"]
 
 CONFIDENCE_LEVEL = 0.95
-OUTCOMES = ("completed", "collision", "energy_exhausted", "stall", "timeout", "error")
+OUTCOMES = ("completed", "collision", "altitude_violation", "energy_exhausted", "stall", "timeout", "error")
 DESIGNS = ("full-factorial", "latin-hypercube", "sobol")
 SAMPLED_DESIGNS = ("latin-hypercube", "sobol")
 HOLDS = ("none", "forest", "noise")

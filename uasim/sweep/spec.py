@@ -17,7 +17,7 @@ A sweep file::
 
 Factor paths: ``forest.<field>``, ``aircraft.<field>``, ``sensor.<name>.<field>``, ``mission.<field>``
 (``mission.altitude_m`` sets the altitude of every waypoint), ``sim.<field>`` or
-``sim.<guidance|avoidance|wind>.<field>``, ``guidance`` (``pid`` / ``l1``), ``sensors`` (the whole
+``sim.<guidance|avoidance|planner|wind>.<field>``, ``guidance`` (``pid`` / ``l1``), ``sensors`` (the whole
 suite: each level a list of presets or files), and the whole ``aircraft``, ``mission`` or ``scene`` by
 name or file. A factor has ``levels = [...]``, or, for the sampled designs, ``range = [lo, hi]`` with
 an optional ``scale = "log"``. Relative file paths are relative to the sweep file's folder.
@@ -62,10 +62,10 @@ DESIGNS = ("full-factorial", "latin-hypercube", "sobol")
 HOLDS = ("none", "forest", "noise")
 SWEEP_KEYS = ("name", "root_seed", "replicates", "design", "samples", "hold", "max_retries", "base", "factors")
 BASE_KEYS = ("scene", "mission", "aircraft", "sensors", "forest", "sim", "guidance", "sensor_overrides",
-             "aircraft_overrides", "mission_overrides")
+             "aircraft_overrides", "mission_overrides", "feasibility")
 FACTOR_KEYS = ("path", "levels", "range", "scale")
 FACTOR_ROOTS = ("forest.<field>", "aircraft.<field>", "sensor.<name>.<field>", "mission.<field>", "sim.<field>",
-                "sim.<guidance|avoidance|wind>.<field>", "guidance", "sensors", "aircraft", "mission", "scene")
+                "sim.<guidance|avoidance|planner|wind>.<field>", "guidance", "sensors", "aircraft", "mission", "scene")
 _FILE_SUFFIXES = (".toml", ".usd", ".usda", ".usdc", ".usdz", ".obj", ".ply", ".glb", ".gltf", ".png", ".pgm", ".tif")
 _MAX_REPLICATES = 1_000_000
 _MAX_SAMPLES = 1_000_000
@@ -340,7 +340,7 @@ def _field_target(path: str, base: dict, base_config, source: str, candidates: l
             part = _SIM_PARTS[parts[1]]
             raise InputError(f"factor path {path!r} in {source} names a table; give one of its fields: "
                              f"{', '.join(fields_of(part, ()))}")
-        raise InputError(f"factor path {path!r} in {source} must be sim.<field> or sim.<guidance|avoidance|wind>.<field>")
+        raise InputError(f"factor path {path!r} in {source} must be sim.<field> or sim.<guidance|avoidance|planner|wind>.<field>")
     if root in ("guidance", "sensors", "scene"):
         need(1, root)
         return None, None

@@ -1,0 +1,608 @@
+"""Receding-horizon avoidance over motion primitives, with an escape check (no inevitable collision states).
+
+A fixed wing cannot stop. A planner that looks a few seconds ahead and flies whatever is clear for that
+long can enter a pocket it cannot turn out of: an *inevitable collision state* (Fraichard and Asama,
+"Inevitable collision states: a step towards safer robots?", Advanced Robotics 18(10), 2004). This
+planner searches sequences of motion primitives and accepts only plans that end where the vehicle can
+still escape:
+
+- A **primitive** holds one bank angle for ``primitive_s`` seconds in level flight (the closed form of
+  eqs. 2-5 with gamma = 0, as :func:`flightsim.avoidance.predict_arcs`): ``n_banks`` banks evenly
+  spaced over [-phi_max, +phi_max], so the tightest turn has radius v^2 / (g tan phi_max). A plan is
+  ``depth`` primitives (7^3 = 343 sequences by default), searched breadth first with pruning: a
+  primitive that is blocked blocks every plan through it.
+- A plan is **clear** when every sample along it lies farther than the inflated radius (collision
+  radius + margin + half a map cell's diagonal, as the arc fan) from every occupied map cell, and
+  every sample within ``known_free_m`` (m of path) of the vehicle lies in space the map has observed
+  (a cell, or one within ``observed_dilation_m``, updated by a scan): unknown space near the vehicle
+  is not taken as free.
+- Its end state must have an **escape**: a turn at the full bank limit, to the left or to the right,
+  through ``escape_turn_deg`` (180 by default: back along the way it came), clear of every occupied
+  cell. A plan with an escape is a *safe* plan.
+- Among safe plans the cheapest is flown; cost = progress toward the target (the change of distance,
+  per metre of horizon) + heading error at the end (per pi) + a small bank effort + a cost for
+  reversing the side the last plan turned to (the planner remembers its choice, so it does not dither
+  between two gaps) + a cost for passing closer than ``comfort_m`` beyond the inflated radius.
+- When no plan is safe, the cheapest clear plan is flown; when none is clear, the plan that stays
+  clear longest. ``statistics()`` counts how often each happened.
+
+Only the map is consulted, never the true scene. Decisions are made at the avoidance's ``rate_hz``;
+between them the first primitive's bank is held. When the guidance's own bank, held for the horizon,
+gives a safe plan, the guidance flies (no override). The guidance's path is predicted as pure pursuit
+of its target (bank proportional to the heading error, with the guidance's ``heading_kp``), and its
+check ends where it enters the target's acceptance radius: there the guidance turns for the next one. The search runs as one compiled kernel (numba).
+World frame ENU, heading counter-clockwise from east, positive bank turns left (``uasim.frames``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightsim.atmosphere import G0_MPS2
+from flightsim.mapping import _BLOCK, OccupancyGrid
+from uasim._numba import numba
+from uasim.config import check_positive, check_range
+from uasim.errors import InputError
+
+__all__ = ["PlannerConfig", "RecedingHorizonPlanner", "primitive_path"]
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Settings of the receding-horizon planner (SI units; see the module doc).
+
+    ``n_banks`` (odd, >= 3) banks per primitive, ``depth`` (1-4) primitives per plan, each held
+    ``primitive_s`` (s); samples every ``sample_spacing_m`` (m) of path; ``escape_turn_deg`` (deg) the
+    full-bank turn a plan's end must have clear; ``known_free_m`` (m of path) within which samples must
+    be in observed space, ``observed_dilation_m`` (m) how near an observed cell counts;
+    ``comfort_m`` (m) the extra clearance below which a plan pays; ``switch_cost``, ``bank_cost``,
+    ``heading_cost``, ``clearance_cost`` the cost weights (progress has weight 1).
+    """
+
+    n_banks: int = 7
+    depth: int = 3
+    primitive_s: float = 1.5
+    sample_spacing_m: float = 1.0
+    escape_turn_deg: float = 180.0
+    known_free_m: float = 10.0
+    observed_dilation_m: float = 1.0
+    comfort_m: float = 2.0
+    switch_cost: float = 0.3
+    bank_cost: float = 0.05
+    heading_cost: float = 0.5
+    clearance_cost: float = 0.3
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n_banks, bool) or not isinstance(self.n_banks, int) or self.n_banks < 3 or self.n_banks % 2 == 0 \
+                or self.n_banks > 15:
+            raise InputError(f"n_banks must be an odd integer from 3 to 15, got {self.n_banks!r}")
+        if isinstance(self.depth, bool) or not isinstance(self.depth, int) or not 1 <= self.depth <= 4:
+            raise InputError(f"depth must be an integer from 1 to 4, got {self.depth!r}")
+        object.__setattr__(self, "primitive_s", check_range("primitive_s", self.primitive_s, 0.0, 10.0, lo_open=True))
+        object.__setattr__(self, "sample_spacing_m",
+                           check_range("sample_spacing_m", self.sample_spacing_m, 0.0, 10.0, lo_open=True))
+        object.__setattr__(self, "escape_turn_deg",
+                           check_range("escape_turn_deg", self.escape_turn_deg, 0.0, 360.0))
+        for name in ("known_free_m", "observed_dilation_m", "comfort_m", "switch_cost", "bank_cost",
+                     "heading_cost", "clearance_cost"):
+            object.__setattr__(self, name, check_positive(name, getattr(self, name), allow_zero=True))
+
+    @property
+    def horizon_s(self) -> float:
+        """Duration of a whole plan, s."""
+        return self.depth * self.primitive_s
+
+
+def primitive_path(x_m: float, y_m: float, psi_rad: float, v_mps: float, bank_rad: float, times_s) -> tuple:
+    """``(x, y, psi)`` (K,) after holding ``bank_rad`` for each of ``times_s`` (K,) s in level flight:
+    psi = psi0 + w t with w = g tan(phi) / v, x = x0 + v t cos(psi0 + w t / 2) sinc(w t / 2) (same
+    for y with sin): a circle of radius v^2 / (g tan phi), exact for phi = 0 too. Metres, radians."""
+    t = np.asarray(times_s, dtype=float)
+    w = G0_MPS2 * math.tan(bank_rad) / v_mps
+    half = 0.5 * w * t
+    chord = v_mps * t * np.sinc(half / np.pi)
+    return x_m + chord * np.cos(psi_rad + half), y_m + chord * np.sin(psi_rad + half), psi_rad + w * t
+
+
+class RecedingHorizonPlanner:
+    """The receding-horizon planner on an :class:`~flightsim.mapping.OccupancyGrid` (module doc).
+
+    ``decide(...)`` has the signature of :meth:`flightsim.avoidance.ArcAvoidance.decide`: the bank
+    (rad) to fly now and whether it overrides the guidance. ``maneuvers`` counts the overrides that
+    began after a stretch without one; ``plan`` holds the banks of the last plan flown.
+    """
+
+    def __init__(self, grid: OccupancyGrid, config: PlannerConfig = PlannerConfig(), *, max_bank_rad: float,
+                 collision_radius_m: float, margin_m: float = 1.0, hysteresis_m: float = 0.5,
+                 pursuit_gain: float = 1.0) -> None:
+        if not isinstance(grid, OccupancyGrid):
+            raise InputError(f"grid must be an OccupancyGrid, got {type(grid).__name__}")
+        if not isinstance(config, PlannerConfig):
+            raise InputError(f"config must be a PlannerConfig, got {type(config).__name__}")
+        self.grid = grid
+        self.config = config
+        self.max_bank_rad = check_range("max_bank_rad", max_bank_rad, 0.0, math.pi / 2, lo_open=True, hi_open=True)
+        self.collision_radius_m = check_positive("collision_radius_m", collision_radius_m)
+        self.margin_m = check_positive("margin_m", margin_m, allow_zero=True)
+        self.hysteresis_m = check_positive("hysteresis_m", hysteresis_m, allow_zero=True)
+        self.pursuit_gain = check_positive("pursuit_gain", pursuit_gain)
+        self.inflated_radius_m = collision_radius_m + margin_m + grid.resolution_m * math.sqrt(0.5)
+        self.banks_rad = np.linspace(-self.max_bank_rad, self.max_bank_rad, config.n_banks)
+        # The distance field: per cell of a grid at half the map's cell size (the map's own where that
+        # would exceed _MAX_FIELD_CELLS), the distance (m) to the nearest occupied map cell centre
+        # within _stamp_r; kept up to date near the vehicle as the map changes (_sync).
+        fine = 2 if 4 * grid.nx * grid.ny <= _MAX_FIELD_CELLS else 1
+        self._field_res = grid.resolution_m / fine
+        self._field_shape = (grid.ny * fine, grid.nx * fine)
+        self._field: np.ndarray | None = None
+        self._stamped: np.ndarray | None = None
+        self._stamp_r = self.inflated_radius_m + config.comfort_m + self.hysteresis_m
+        self.overriding = False
+        self.maneuvers = 0
+        self.decisions = 0
+        self.searches = 0
+        self.safe_plans = 0
+        self.clear_plans = 0
+        self.blocked_plans = 0
+        self.last_clearance_m = math.inf
+        self.plan = np.zeros(config.depth)
+        self._side = 0.0  # sign of the last plan's first turn (memory of the side chosen)
+
+    def statistics(self) -> dict:
+        """Plain counts: decisions, searches, and how the searches ended (safe / clear only / blocked)."""
+        return {"decisions": int(self.decisions), "searches": int(self.searches), "safe": int(self.safe_plans),
+                "clear_without_escape": int(self.clear_plans), "blocked": int(self.blocked_plans),
+                "maneuvers": int(self.maneuvers)}
+
+    def decide(self, x_m: float, y_m: float, psi_rad: float, v_mps: float, guidance_bank_rad: float,
+               target_xy_m, acceptance_radius_m: float = 0.0, *, next_target_xy_m=None) -> tuple[float, bool]:
+        """Bank (rad) to fly now and whether it overrides ``guidance_bank_rad`` (module doc).
+
+        ``next_target_xy_m``: the target after this one (``None`` on the last leg); the guidance's
+        predicted path turns for it once it enters the acceptance radius of this one."""
+        self.decisions += 1
+        cfg = self.config
+        r_inf = self.inflated_radius_m
+        turn_r = v_mps**2 / (G0_MPS2 * math.tan(self.max_bank_rad))
+        horizon_m = v_mps * cfg.horizon_s
+        escape_m = turn_r * math.radians(cfg.escape_turn_deg)
+        reach = horizon_m + min(escape_m, 2.0 * turn_r) + r_inf + cfg.comfort_m + 1.0
+        if not self._sync(x_m, y_m, reach):
+            self.overriding = False
+            self.last_clearance_m = math.inf
+            self._side = 0.0
+            return guidance_bank_rad, False
+        dist, res = self._field, self._field_res
+        x0w, y0w = self.grid.xmin_m, self.grid.ymin_m
+        obs, ox0, oy0 = self._observed_window(x_m, y_m, cfg.known_free_m + r_inf)
+        tx, ty = float(target_xy_m[0]), float(target_xy_m[1])
+        nxt = (tx, ty) if next_target_xy_m is None else (float(next_target_xy_m[0]), float(next_target_xy_m[1]))
+        n_per = max(2, int(math.ceil(v_mps * cfg.primitive_s / cfg.sample_spacing_m)))
+        n_esc = max(2, int(math.ceil(escape_m / cfg.sample_spacing_m))) if cfg.escape_turn_deg > 0 else 0
+        params = np.array([x_m, y_m, psi_rad, v_mps, cfg.primitive_s, r_inf, cfg.comfort_m, cfg.known_free_m,
+                           tx, ty, self.max_bank_rad, escape_m, x0w, y0w, res, self._side, cfg.switch_cost,
+                           cfg.bank_cost, cfg.heading_cost, cfg.clearance_cost, self.grid.resolution_m, ox0, oy0,
+                           self.hysteresis_m if self.overriding else 0.0, max(acceptance_radius_m, 0.0),
+                           float(n_per), nxt[0], nxt[1], 1.0 if next_target_xy_m is not None else 0.0])
+        # The guidance's own bank held for the whole horizon first: most decisions end there.
+        g_status, g_clear = _guidance_check(params, dist, obs, self.banks_rad, self.pursuit_gain, cfg.depth, n_esc)
+        self.last_clearance_m = g_clear
+        if g_status == 2:
+            self.overriding = False
+            self._side = 0.0
+            return guidance_bank_rad, False
+        self.searches += 1
+        status, first = _search(params, dist, obs, self.banks_rad, cfg.depth, n_per, n_esc)
+        if status == 2:
+            self.safe_plans += 1
+        elif g_status == 1:
+            # Nothing safe: the guidance's clear path is as good as any other clear one.
+            self.clear_plans += 1
+            self.overriding = False
+            self._side = 0.0
+            return guidance_bank_rad, False
+        elif status == 1:
+            self.clear_plans += 1
+        else:
+            self.blocked_plans += 1
+        self.plan = self.banks_rad[first]
+        bank = float(self.plan[0])
+        if bank != 0.0:
+            self._side = math.copysign(1.0, bank)
+        if not self.overriding:
+            self.maneuvers += 1
+        self.overriding = True
+        return bank, True
+
+    def _sync(self, x_m: float, y_m: float, reach_m: float) -> bool:
+        """Bring the distance field up to date with the map within ``reach_m`` of (x, y): stamp the
+        newly occupied cells (those with a 4-neighbour not occupied: the nearest occupied cell to any
+        free point is one of them), and recompute around cells no longer occupied. Whether any
+        occupied cell is within reach."""
+        g = self.grid
+        if g._log is None:
+            return False
+        if g.occupied_centers_near(x_m, y_m, reach_m).shape[0] == 0:
+            return False
+        if self._field is None:
+            self._field = np.full(self._field_shape, _BIG, dtype=np.float32)
+            self._stamped = np.zeros((g.ny, g.nx), dtype=np.uint8)
+        res = g.resolution_m
+        ix0 = max(int(math.floor((x_m - reach_m - g.xmin_m) / res)), 0)
+        ix1 = min(int(math.floor((x_m + reach_m - g.xmin_m) / res)), g.nx - 1)
+        iy0 = max(int(math.floor((y_m - reach_m - g.ymin_m) / res)), 0)
+        iy1 = min(int(math.floor((y_m + reach_m - g.ymin_m) / res)), g.ny - 1)
+        _sync_field(g.log_odds, g._blocks, _BLOCK, np.float32(g.l_occupied), self._stamped, self._field,
+                    ix0, ix1, iy0, iy1, self._stamp_r, res, self._field_res)
+        return True
+
+    def _observed_window(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, float, float]:
+        """A bool window (map cells) of observed space around (x, y), dilated by ``observed_dilation_m``,
+        and its lower-left corner (m)."""
+        g = self.grid
+        res = g.resolution_m
+        pad = int(math.ceil(self.config.observed_dilation_m / res))
+        ix0 = int(math.floor((x_m - radius_m - g.xmin_m) / res)) - pad
+        iy0 = int(math.floor((y_m - radius_m - g.ymin_m) / res)) - pad
+        n = int(math.ceil(2 * radius_m / res)) + 2 * pad + 1
+        lo = g.log_odds
+        window = np.zeros((n, n), dtype=np.bool_)
+        sx0, sy0 = max(ix0, 0), max(iy0, 0)
+        sx1, sy1 = min(ix0 + n, g.nx), min(iy0 + n, g.ny)
+        if sx0 < sx1 and sy0 < sy1:
+            window[sy0 - iy0: sy1 - iy0, sx0 - ix0: sx1 - ix0] = lo[sy0:sy1, sx0:sx1] != 0.0
+        if pad:
+            window = _dilate(window, pad)
+        return window, g.xmin_m + ix0 * res, g.ymin_m + iy0 * res
+
+
+# ---- compiled kernels (numba) ---------------------------------------------------------------------
+_BIG = 1.0e9
+# Largest distance field kept at half the map's cell size (float32 cells: 64 MB).
+_MAX_FIELD_CELLS = 16_000_000
+
+
+@numba.njit(cache=True, nogil=True)
+def _stamp(field, ix, iy, gres, fres, radius, jx0, jx1, jy0, jy1):  # pragma: no cover - compiled
+    """Lower ``field`` (fine cells jx0..jx1, jy0..jy1 inclusive) to the distance (m) from each fine cell
+    centre to the centre of map cell (ix, iy), within ``radius`` (m)."""
+    cx = (ix + 0.5) * gres
+    cy = (iy + 0.5) * gres
+    rc = int(math.ceil(radius / fres)) + 1
+    kx = int(math.floor(cx / fres))
+    ky = int(math.floor(cy / fres))
+    for jy in range(max(ky - rc, jy0), min(ky + rc, jy1) + 1):
+        dy = (jy + 0.5) * fres - cy
+        for jx in range(max(kx - rc, jx0), min(kx + rc, jx1) + 1):
+            dx = (jx + 0.5) * fres - cx
+            d = math.sqrt(dx * dx + dy * dy)
+            if d <= radius and d < field[jy, jx]:
+                field[jy, jx] = d
+
+
+@numba.njit(cache=True, nogil=True)
+def _sync_field(lo, blocks, bs, l_occ, stamped, field, ix0, ix1, iy0, iy1, radius, gres, fres):  # pragma: no cover - compiled
+    """:meth:`RecedingHorizonPlanner._sync` over map cells ix0..ix1, iy0..iy1 (inclusive). Only the
+    map's blocks of ``bs`` x ``bs`` cells flagged in ``blocks`` (ever hit) can hold occupied cells."""
+    ny, nx = lo.shape
+    fny, fnx = field.shape
+    # Cells no longer occupied: unstamp them, and note the box they span.
+    rx0, rx1, ry0, ry1 = nx, -1, ny, -1
+    for by in range(iy0 // bs, iy1 // bs + 1):
+        for bx in range(ix0 // bs, ix1 // bs + 1):
+            if not blocks[by, bx]:
+                continue
+            for iy in range(max(by * bs, iy0), min(by * bs + bs - 1, iy1) + 1):
+                for ix in range(max(bx * bs, ix0), min(bx * bs + bs - 1, ix1) + 1):
+                    if stamped[iy, ix] and not lo[iy, ix] > l_occ:
+                        stamped[iy, ix] = 0
+                        rx0, rx1 = min(rx0, ix), max(rx1, ix)
+                        ry0, ry1 = min(ry0, iy), max(ry1, iy)
+    if rx1 >= 0:
+        # Recompute the field around them from the cells still stamped.
+        rc = int(math.ceil(radius / gres)) + 1
+        scale = gres / fres
+        jx0 = max(int((rx0 - rc) * scale), 0)
+        jx1 = min(int((rx1 + rc + 1) * scale), fnx - 1)
+        jy0 = max(int((ry0 - rc) * scale), 0)
+        jy1 = min(int((ry1 + rc + 1) * scale), fny - 1)
+        for jy in range(jy0, jy1 + 1):
+            for jx in range(jx0, jx1 + 1):
+                field[jy, jx] = _BIG
+        for iy in range(max(ry0 - 2 * rc, 0), min(ry1 + 2 * rc, ny - 1) + 1):
+            for ix in range(max(rx0 - 2 * rc, 0), min(rx1 + 2 * rc, nx - 1) + 1):
+                if stamped[iy, ix]:
+                    _stamp(field, ix, iy, gres, fres, radius, jx0, jx1, jy0, jy1)
+    # Newly occupied cells on the edge of what is occupied: stamp them.
+    for by in range(iy0 // bs, iy1 // bs + 1):
+        for bx in range(ix0 // bs, ix1 // bs + 1):
+            if not blocks[by, bx]:
+                continue
+            for iy in range(max(by * bs, iy0), min(by * bs + bs - 1, iy1) + 1):
+                for ix in range(max(bx * bs, ix0), min(bx * bs + bs - 1, ix1) + 1):
+                    if stamped[iy, ix] or not lo[iy, ix] > l_occ:
+                        continue
+                    inner = (ix > 0 and lo[iy, ix - 1] > l_occ and ix < nx - 1 and lo[iy, ix + 1] > l_occ
+                             and iy > 0 and lo[iy - 1, ix] > l_occ and iy < ny - 1 and lo[iy + 1, ix] > l_occ)
+                    if inner:
+                        continue
+                    stamped[iy, ix] = 1
+                    _stamp(field, ix, iy, gres, fres, radius, 0, fnx - 1, 0, fny - 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _dilate(mask, pad):  # pragma: no cover - compiled
+    """``mask`` dilated by a square of half side ``pad`` cells (separable: rows, then columns)."""
+    ny, nx = mask.shape
+    tmp = np.zeros_like(mask)
+    for iy in range(ny):
+        for ix in range(nx):
+            if mask[iy, ix]:
+                for j in range(max(ix - pad, 0), min(ix + pad + 1, nx)):
+                    tmp[iy, j] = True
+    out = np.zeros_like(mask)
+    for ix in range(nx):
+        for iy in range(ny):
+            if tmp[iy, ix]:
+                for j in range(max(iy - pad, 0), min(iy + pad + 1, ny)):
+                    out[j, ix] = True
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _lookup(dist, x0, y0, res, x, y):  # pragma: no cover - compiled
+    """Distance (m) from (x, y) to the nearest occupied cell centre stamped in ``dist``, less half the
+    window cell's diagonal (the sample may lie that far from the cell centre): a lower bound."""
+    ix = int(math.floor((x - x0) / res))
+    iy = int(math.floor((y - y0) / res))
+    if ix < 0 or iy < 0 or iy >= dist.shape[0] or ix >= dist.shape[1]:
+        return _BIG
+    return dist[iy, ix] - 0.7071067811865476 * res
+
+
+@numba.njit(cache=True, nogil=True)
+def _observed(obs, ox0, oy0, res, x, y):  # pragma: no cover - compiled
+    ix = int(math.floor((x - ox0) / res))
+    iy = int(math.floor((y - oy0) / res))
+    if ix < 0 or iy < 0 or iy >= obs.shape[0] or ix >= obs.shape[1]:
+        return False
+    return obs[iy, ix]
+
+
+@numba.njit(cache=True, nogil=True)
+def _arc(x, y, psi, v, bank, t):  # pragma: no cover - compiled
+    """The state after holding ``bank`` for ``t`` s from (x, y, psi): :func:`primitive_path`."""
+    w = 9.80665 * math.tan(bank) / v
+    half = 0.5 * w * t
+    if half == 0.0:
+        chord = v * t
+    else:
+        chord = v * t * math.sin(half) / half
+    return x + chord * math.cos(psi + half), y + chord * math.sin(psi + half), psi + w * t
+
+
+@numba.njit(cache=True, nogil=True)
+def _primitive(p, dist, obs, x, y, psi, bank, s0, n):  # pragma: no cover - compiled
+    """Check one primitive from (x, y, psi), path distance ``s0`` (m) at its start, ``n`` samples.
+
+    Returns (x, y, psi at its end, smallest clearance beyond the inflated radius (m), path distance (m)
+    of the first blocked sample or -1, whether an unknown sample lay within ``known_free_m``, whether
+    a sample before any blocked one entered the target's acceptance radius)."""
+    v, tp, r_inf, known_m = p[3], p[4], p[5], p[7]
+    x0w, y0w, res, gres, ox0, oy0 = p[12], p[13], p[14], p[20], p[21], p[22]
+    extra = p[23]
+    tx, ty, acc = p[8], p[9], p[24]
+    best = _BIG
+    blocked_at = -1.0
+    unknown = False
+    reached = False
+    xe, ye, pe = x, y, psi
+    for k in range(1, n + 1):
+        t = tp * k / n
+        xe, ye, pe = _arc(x, y, psi, v, bank, t)
+        if acc > 0.0 and blocked_at < 0.0 and math.hypot(tx - xe, ty - ye) <= acc:
+            reached = True
+        d = _lookup(dist, x0w, y0w, res, xe, ye) - r_inf
+        if d < best:
+            best = d
+        s = s0 + v * t
+        if d < extra and blocked_at < 0.0:
+            blocked_at = s
+        if s <= known_m and not _observed(obs, ox0, oy0, gres, xe, ye):
+            unknown = True
+    return xe, ye, pe, best, blocked_at, unknown, reached
+
+
+@numba.njit(cache=True, nogil=True)
+def _escape_clear(p, dist, banks, x, y, psi, n_esc):  # pragma: no cover - compiled
+    """Whether some constant-bank arc from (x, y, psi), one of ``banks``, stays clear for the escape
+    distance (tried from the tightest turns, which leave a pocket soonest, to wings level)."""
+    if n_esc == 0:
+        return True
+    v, r_inf, escape_m = p[3], p[5], p[11]
+    x0w, y0w, res = p[12], p[13], p[14]
+    t_esc = escape_m / v
+    a = banks.shape[0]
+    for i in range(a):
+        b = banks[i // 2] if i % 2 == 0 else banks[a - 1 - i // 2]
+        ok = True
+        for k in range(1, n_esc + 1):
+            xe, ye, _ = _arc(x, y, psi, v, b, t_esc * k / n_esc)
+            if _lookup(dist, x0w, y0w, res, xe, ye) < r_inf:
+                ok = False
+                break
+        if ok:
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def _cost(p, x_end, y_end, psi_end, banks_sum, first_bank, min_clear, horizon_m, reached):  # pragma: no cover - compiled
+    """A plan's cost (module doc). A plan that enters the target's acceptance radius scores -1 for it,
+    and its progress and heading are then measured toward the next target."""
+    x, y, tx, ty = p[0], p[1], p[8], p[9]
+    bank_max, side = p[10], p[15]
+    w_switch, w_bank, w_head, w_clear, comfort = p[16], p[17], p[18], p[19], p[6]
+    acc = p[24]
+    c = 0.0
+    if reached:
+        c = -1.0
+        x, y = tx, ty
+        tx, ty = p[26], p[27]
+        if p[28] == 0.0:  # the last target: nothing further to steer for
+            tx, ty = x_end + math.cos(psi_end), y_end + math.sin(psi_end)
+        acc = 0.0
+    d_now = max(math.hypot(tx - x, ty - y) - acc, 0.0)
+    d_end = max(math.hypot(tx - x_end, ty - y_end) - acc, 0.0)
+    c += (d_end - d_now) / horizon_m
+    err = math.atan2(ty - y_end, tx - x_end) - psi_end
+    err = (err + math.pi) % (2.0 * math.pi) - math.pi
+    c += w_head * abs(err) / math.pi
+    c += w_bank * banks_sum / bank_max
+    if side != 0.0 and first_bank * side < 0.0:
+        c += w_switch
+    if comfort > 0.0 and min_clear < comfort:
+        c += w_clear * (1.0 - max(min_clear, 0.0) / comfort)
+    return c
+
+
+@numba.njit(cache=True, nogil=True)
+def _guidance_check(p, dist, obs, banks, gain, n_total, n_esc):  # pragma: no cover - compiled
+    """The guidance's own path over the horizon, predicted as pure pursuit of the target (bank =
+    ``gain`` x heading error, saturated at the bank limit; Euler steps of one sample spacing),
+    ending early where it enters the target's acceptance radius. Returns (2 safe | 1 clear without
+    escape | 0 blocked, its smallest clearance (m))."""
+    x, y, psi = p[0], p[1], p[2]
+    v, tp, r_inf, known_m = p[3], p[4], p[5], p[7]
+    tx, ty, bank_max = p[8], p[9], p[10]
+    x0w, y0w, res, gres, ox0, oy0, extra, acc = p[12], p[13], p[14], p[20], p[21], p[22], p[23], p[24]
+    horizon_m = v * tp * n_total
+    n = int(math.ceil(horizon_m / (v * tp) * p[25]))
+    ds = horizon_m / n
+    dt = ds / v
+    best = _BIG
+    switched = 0
+    for k in range(1, n + 1):
+        err = math.atan2(ty - y, tx - x) - psi
+        err = (err + math.pi) % (2.0 * math.pi) - math.pi
+        bank = min(max(gain * err, -bank_max), bank_max)
+        w = 9.80665 * math.tan(bank) / v
+        mid = psi + 0.5 * w * dt
+        x += v * dt * math.cos(mid)
+        y += v * dt * math.sin(mid)
+        psi += w * dt
+        d = _lookup(dist, x0w, y0w, res, x, y) - r_inf
+        if d < best:
+            best = d
+        if d < extra:
+            return 0, best + r_inf
+        if k * ds <= known_m and not _observed(obs, ox0, oy0, gres, x, y):
+            return 0, best + r_inf
+        if acc > 0.0 and switched == 0 and math.hypot(tx - x, ty - y) <= acc:
+            # The guidance turns for the next target here; on the last leg the mission ends.
+            if p[28] == 0.0:
+                return 2, best + r_inf
+            tx, ty = p[26], p[27]
+            switched = 1
+    if _escape_clear(p, dist, banks, x, y, psi, n_esc):
+        return 2, best + r_inf
+    return 1, best + r_inf
+
+
+@numba.njit(cache=True, nogil=True)
+def _search(p, dist, obs, banks, depth, n_per, n_esc):  # pragma: no cover - compiled
+    """Breadth-first search over ``len(banks) ** depth`` plans (module doc). Returns (status: 2 safe,
+    1 clear, 0 none clear; the bank indices (depth,) of the plan chosen)."""
+    a = banks.shape[0]
+    v, tp = p[3], p[4]
+    seg_m = v * tp
+    # Nodes of every level in one array: level L holds a**(L+1) nodes, node j's parent is j // a.
+    total = 0
+    size = 1
+    for _ in range(depth):
+        size *= a
+        total += size
+    nx_ = np.empty(total)
+    ny_ = np.empty(total)
+    npsi = np.empty(total)
+    nclear = np.empty(total)
+    reach = np.empty(total)  # path distance clear (m), the whole plan so far when not blocked
+    ok = np.zeros(total, dtype=np.bool_)  # clear (and known where it must be) so far
+    bsum = np.empty(total)
+    got = np.zeros(total, dtype=np.bool_)  # entered the target's acceptance radius
+    start = 0
+    size = a
+    parent_start = -1
+    for level in range(depth):
+        for j in range(size):
+            node = start + j
+            b = j % a
+            if level == 0:
+                px, py, ppsi, pc, preach, pok, pb, pg = p[0], p[1], p[2], _BIG, 0.0, True, 0.0, False
+            else:
+                par = parent_start + j // a
+                px, py, ppsi, pc, preach = nx_[par], ny_[par], npsi[par], nclear[par], reach[par]
+                pok, pb, pg = ok[par], bsum[par], got[par]
+            if not pok and preach < level * seg_m:
+                # Blocked earlier: carries its parent's reach.
+                nx_[node], ny_[node], npsi[node] = px, py, ppsi
+                nclear[node], reach[node], ok[node], bsum[node], got[node] = pc, preach, False, pb, pg
+                continue
+            xe, ye, pe, c, blocked, unk, hit_t = _primitive(p, dist, obs, px, py, ppsi, banks[b], level * seg_m, n_per)
+            got[node] = pg or hit_t
+            nx_[node], ny_[node], npsi[node] = xe, ye, pe
+            nclear[node] = min(pc, c)
+            bsum[node] = pb + abs(banks[b])
+            if blocked >= 0.0:
+                reach[node] = blocked
+                ok[node] = False
+            else:
+                reach[node] = (level + 1) * seg_m
+                ok[node] = pok and not unk
+        parent_start = start
+        start += size
+        size *= a
+    # Leaves: the last level.
+    n_leaf = size // a
+    leaf0 = total - n_leaf
+    horizon_m = depth * seg_m
+    costs = np.empty(n_leaf)
+    for j in range(n_leaf):
+        node = leaf0 + j
+        first = j
+        for _ in range(depth - 1):
+            first //= a
+        costs[j] = _cost(p, nx_[node], ny_[node], npsi[node], bsum[node], banks[first], nclear[node], horizon_m,
+                         got[node])
+    order = np.argsort(costs)
+    best_clear = -1
+    for jj in range(n_leaf):
+        j = order[jj]
+        node = leaf0 + j
+        if not ok[node] or reach[node] < horizon_m:
+            continue
+        if best_clear < 0:
+            best_clear = j
+        if _escape_clear(p, dist, banks, nx_[node], ny_[node], npsi[node], n_esc):
+            return 2, _indices(j, a, depth)
+    if best_clear >= 0:
+        return 1, _indices(best_clear, a, depth)
+    # None clear: the plan that stays clear longest (then the cheapest).
+    best = order[0]
+    for jj in range(n_leaf):
+        j = order[jj]
+        if reach[leaf0 + j] > reach[leaf0 + best]:
+            best = j
+    return 0, _indices(best, a, depth)
+
+
+@numba.njit(cache=True, nogil=True)
+def _indices(j, a, depth):  # pragma: no cover - compiled
+    out = np.empty(depth, dtype=np.int64)
+    for level in range(depth - 1, -1, -1):
+        out[level] = j % a
+        j //= a
+    return out
