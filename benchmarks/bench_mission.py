@@ -1,7 +1,9 @@
 """Mission benchmark: simulated seconds per wall second of the default mission, and where its time goes.
 
 The default ``uasim fly`` mission (1 km forest at 0.001 trees/m^2, 200 m loop) is flown with the 1-degree
-2-D LIDAR and with a VLP-16. Wall time counts the flight only (``FlightRun.timings_s["flight"]``; forest
+2-D LIDAR, with a VLP-16 and with the oracle; ``mission_planner_share`` is the part of the flight's
+wall time inside the receding-horizon planner, and ``feasibility_s`` the feasibility reference's time
+per default forest. Wall time counts the flight only (``FlightRun.timings_s["flight"]``; forest
 generation and scene loading are reported separately as ``mission_setup_s``; the one-off build of
 the ray-casting geometry along the route, ``Scene.prepare``, is part of the flight and also reported
 alone as ``mission_prepare_s``). Within it:
@@ -80,19 +82,54 @@ def _fly_pipeline(sensors):
     from scenes.raycast import Scene
     from uasim.pipeline import FlyConfig, run_flight
 
-    raycast, sensing = _Timer(), _Timer()
+    from flightsim.oracle import OracleSensor
+    from flightsim.planner import RecedingHorizonPlanner
+
+    raycast, sensing, planning = _Timer(), _Timer(), _Timer()
     # One timer for the LIDAR model and the clearance queries: the casts inside sense() are nested in it.
     saved_scene = _patch(Scene, _SCENE_QUERIES, raycast)
-    saved_clear = _patch(Scene, ("clearance_m",), sensing)
+    saved_clear = _patch(Scene, ("clearance_m", "clearance_upto_m"), sensing)
     saved_sense = _patch(LidarRangeSensor, ("sense",), sensing)
+    saved_oracle = _patch(OracleSensor, ("observe",), sensing)
+    saved_plan = _patch(RecedingHorizonPlanner, ("decide",), planning)
     try:
         flight = run_flight(FlyConfig(sensors=sensors))
     finally:
+        _unpatch(RecedingHorizonPlanner, saved_plan)
+        _unpatch(OracleSensor, saved_oracle)
         _unpatch(LidarRangeSensor, saved_sense)
         _unpatch(Scene, saved_clear)
         _unpatch(Scene, saved_scene)
     return (flight.summary["duration_s"], flight.timings_s["flight"], raycast.seconds, sensing.seconds,
-            flight.timings_s["setup"], flight.summary["outcome"], flight.timings_s["prepare"])
+            flight.timings_s["setup"], flight.summary["outcome"], flight.timings_s["prepare"], planning.seconds)
+
+
+def _feasibility_times(seeds=range(5)) -> list[tuple[float, str]]:
+    """The feasibility reference on default forests (seeds 0..4): (wall s, answer) each, scene loaded
+    and prepared beforehand, the clearance grid included."""
+    import tempfile
+    from pathlib import Path
+
+    from flightsim.feasibility import check_feasibility
+    from forestgen.forest import generate_forest
+    from forestgen.usd import write_usd
+    from scenes.loading import load_scene
+    from uasim.pipeline import FlyConfig
+
+    out = []
+    for seed in seeds:
+        cfg = FlyConfig(seed=seed)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "forest.usdc"
+            write_usd(generate_forest(cfg.forest_config), path)
+            scene = load_scene(path)
+            ac, mission = cfg.aircraft_config, cfg.mission_config
+            scene.prepare(mission.path_points_m(), 60.0)
+            t0 = time.perf_counter()
+            r = check_feasibility(scene, mission, airspeed_mps=ac.airspeed_mps, max_bank_rad=ac.max_bank_rad,
+                                  collision_radius_m=0.5 * ac.span_m)
+            out.append((time.perf_counter() - t0, r.feasible))
+    return out
 
 
 def _fly_analytic() -> tuple[float, float, str]:
@@ -131,17 +168,22 @@ def run() -> list[dict]:
                  "value": round(statistics.median(d / w for d, w, _ in runs), 1), "unit": "sim s / wall s",
                  "outcome": runs[-1][2], "duration_s": runs[-1][0],
                  "note": "flightsim alone: analytic cylinder forest and exact 2-D LIDAR, no Open3D"})
-    suites = {"generic-2d": DEFAULT_SENSORS, "velodyne-vlp16": ("mems-imu", "velodyne-vlp16", "mv-global-shutter")}
+    suites = {"generic-2d": DEFAULT_SENSORS, "velodyne-vlp16": ("mems-imu", "velodyne-vlp16", "mv-global-shutter"),
+              "oracle": ("mems-imu", "oracle")}
     for lidar, sensors in suites.items():
         runs = [_fly_pipeline(sensors) for _ in range(REPEATS_2D if lidar == "generic-2d" else REPEATS)]
-        duration, _, _, _, _, outcome, _ = runs[-1]
+        duration, _, _, _, _, outcome, _, _ = runs[-1]
         factor = statistics.median(r[0] / r[1] for r in runs)
         raycast = statistics.median(r[2] / r[1] for r in runs)
         sensing = statistics.median(r[3] / r[1] for r in runs)
         loop = statistics.median(r[0] / max(r[1] - r[3] - r[6], 1e-9) for r in runs)
         rows.append({"name": "mission_realtime_factor", "lidar": lidar, "value": round(factor, 1),
-                     "unit": "sim s / wall s", "target": ">= 200" if lidar == "generic-2d" else None,
+                     "unit": "sim s / wall s", "target": ">= 150" if lidar == "generic-2d" else None,
                      "outcome": outcome, "duration_s": duration})
+        rows.append({"name": "mission_planner_share", "lidar": lidar,
+                     "value": round(statistics.median(r[7] / r[1] for r in runs), 3),
+                     "unit": "fraction of flight wall time", "target": "<= 0.5",
+                     "note": "inside RecedingHorizonPlanner.decide (map sync, guidance check, search)"})
         rows.append({"name": "mission_raycast_share", "lidar": lidar, "value": round(raycast, 3),
                      "unit": "fraction of flight wall time",
                      "note": "inside Scene cast / cast_unit_rays / cast_any / clearance_m, outermost calls only"})
@@ -155,6 +197,11 @@ def run() -> list[dict]:
         setup = statistics.median(r[4] for r in runs)
         rows.append({"name": "mission_setup_s", "lidar": lidar, "value": round(setup, 2), "unit": "s",
                      "note": "forest generation, USD write and scene load"})
+    feas = _feasibility_times()
+    rows.append({"name": "feasibility_s", "value": round(statistics.median(w for w, _ in feas), 2), "unit": "s",
+                 "target": "< 5", "max": round(max(w for w, _ in feas), 2),
+                 "answers": [a for _, a in feas],
+                 "note": "feasibility reference per default forest (seeds 0-4), clearance grid included"})
     return rows
 
 

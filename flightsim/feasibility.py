@@ -68,8 +68,8 @@ class FeasibilityConfig:
     resolution_m: float = 0.5
     step_m: float = 3.0
     sample_m: float = 0.5
-    cell_m: float = 2.0
-    heading_bins: int = 36
+    cell_m: float = 1.0
+    heading_bins: int = 72
     curvatures: tuple[float, ...] = (-1.0, -0.5, 0.0, 0.5, 1.0)
     pad_m: float | None = None
     max_expansions: int = 3_000_000

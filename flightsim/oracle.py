@@ -1,7 +1,8 @@
 """The oracle sensor: the true obstacle geometry around the vehicle, written straight into its map.
 
 A baseline, not a real sensor (zero size, weight and power). Every ``1 / rate_hz`` seconds it resolves
-each map cell within ``range_max_m`` of the vehicle that it has not resolved before: the cell is
+each map cell within ``range_max_m`` of the vehicle (in squares of 16 x 16 cells, so some cells up to
+a square's diagonal beyond) that it has not resolved before: the cell is
 *occupied* when a surface comes inside the cell's column from ``band_m`` below to ``band_m`` above
 the vehicle, *free* otherwise, whatever lies between it and the vehicle (no occlusion, every
 direction, every height in the band). Flying the planner with it separates the planner's failures
@@ -132,8 +133,11 @@ class OracleSensor:
         byy, bxx = np.mgrid[by0: by1 + 1, bx0: bx1 + 1]
         cx = grid.xmin_m + (bxx + 0.5) * side
         cy = grid.ymin_m + (byy + 0.5) * side
-        # A box is taken once its centre is within range (its cells then lie within range + half a box).
-        new = (~self._done[by0: by1 + 1, bx0: bx1 + 1]) & (np.hypot(cx - x, cy - y) <= r)
+        # A box is taken once any part of it is within range (so every cell within range is resolved,
+        # and some up to a box diagonal, 11 m at 0.5 m cells, beyond).
+        near_x = np.clip(x, cx - 0.5 * side, cx + 0.5 * side)
+        near_y = np.clip(y, cy - 0.5 * side, cy + 0.5 * side)
+        new = (~self._done[by0: by1 + 1, bx0: bx1 + 1]) & (np.hypot(near_x - x, near_y - y) <= r)
         if not new.any():
             return 0
         self._done[byy[new], bxx[new]] = True
