@@ -100,11 +100,16 @@ class OracleSensor:
         self.mass_kg = config.mass_kg
         self.power_w = config.power_w
         self.range_max_m = config.range_max_m
-        self.rate_hz = config.rate_hz
         self.queries = 0
+        self.rate_hz = config.rate_hz
         self.cells_resolved = 0
         self._grid_id: int | None = None
         self._done: np.ndarray | None = None  # per coarse box: resolved
+
+    def map_reach_m(self, resolution_m: float) -> float:
+        """How far from the vehicle (m) a scan can write cells on a grid of ``resolution_m`` cells: the
+        range plus the diagonal of the squares it resolves."""
+        return self.range_max_m + _START_CELLS * resolution_m * math.sqrt(2.0)
 
     def sense(self, world_from_body, t_s, rng):  # pragma: no cover - the protocol's scan form is not used
         raise InputError("the oracle sensor writes the map directly (observe); it has no scan to return")

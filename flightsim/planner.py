@@ -110,6 +110,10 @@ def primitive_path(x_m: float, y_m: float, psi_rad: float, v_mps: float, bank_ra
 class RecedingHorizonPlanner:
     """The receding-horizon planner on an :class:`~flightsim.mapping.OccupancyGrid` (module doc).
 
+    ``map_reach_m`` (m): how far from the vehicle the map can have changed since the previous decision
+    (the sensors' reach plus the distance flown between decisions); ``None`` re-examines the whole
+    planning reach each time. ``pursuit_gain``: the guidance's bank per radian of heading error.
+
     ``decide(...)`` has the signature of :meth:`flightsim.avoidance.ArcAvoidance.decide`: the bank
     (rad) to fly now and whether it overrides the guidance. ``maneuvers`` counts the overrides that
     began after a stretch without one; ``plan`` holds the banks of the last plan flown.
@@ -117,7 +121,7 @@ class RecedingHorizonPlanner:
 
     def __init__(self, grid: OccupancyGrid, config: PlannerConfig = PlannerConfig(), *, max_bank_rad: float,
                  collision_radius_m: float, margin_m: float = 1.0, hysteresis_m: float = 0.5,
-                 pursuit_gain: float = 1.0) -> None:
+                 pursuit_gain: float = 1.0, map_reach_m: float | None = None) -> None:
         if not isinstance(grid, OccupancyGrid):
             raise InputError(f"grid must be an OccupancyGrid, got {type(grid).__name__}")
         if not isinstance(config, PlannerConfig):
@@ -129,14 +133,15 @@ class RecedingHorizonPlanner:
         self.margin_m = check_positive("margin_m", margin_m, allow_zero=True)
         self.hysteresis_m = check_positive("hysteresis_m", hysteresis_m, allow_zero=True)
         self.pursuit_gain = check_positive("pursuit_gain", pursuit_gain)
+        self.map_reach_m = None if map_reach_m is None else check_positive("map_reach_m", map_reach_m)
         self.inflated_radius_m = collision_radius_m + margin_m + grid.resolution_m * math.sqrt(0.5)
         self.banks_rad = np.linspace(-self.max_bank_rad, self.max_bank_rad, config.n_banks)
-        # The distance field: per cell of a grid at half the map's cell size (the map's own where that
-        # would exceed _MAX_FIELD_CELLS), the distance (m) to the nearest occupied map cell centre
-        # within _stamp_r; kept up to date near the vehicle as the map changes (_sync).
-        fine = 2 if 4 * grid.nx * grid.ny <= _MAX_FIELD_CELLS else 1
-        self._field_res = grid.resolution_m / fine
-        self._field_shape = (grid.ny * fine, grid.nx * fine)
+        # The distance field: per map cell, the distance (m) from its centre to the nearest occupied
+        # cell centre within _stamp_r; kept up to date near the vehicle as the map changes (_sync).
+        # (At half the map's cell size it was twice as tight and four times as dear to keep, and flew
+        # no differently.)
+        self._field_res = grid.resolution_m
+        self._field_shape = (grid.ny, grid.nx)
         self._field: np.ndarray | None = None
         self._stamped: np.ndarray | None = None
         self._stamp_r = self.inflated_radius_m + config.comfort_m + self.hysteresis_m
@@ -218,26 +223,31 @@ class RecedingHorizonPlanner:
         return bank, True
 
     def _sync(self, x_m: float, y_m: float, reach_m: float) -> bool:
-        """Bring the distance field up to date with the map within ``reach_m`` of (x, y): stamp the
-        newly occupied cells (those with a 4-neighbour not occupied: the nearest occupied cell to any
-        free point is one of them), and recompute around cells no longer occupied. Whether any
-        occupied cell is within reach."""
+        """Bring the distance field up to date with the map and say whether any occupied cell lies within
+        ``reach_m`` of (x, y).
+
+        Newly occupied cells are stamped (those with a 4-neighbour not occupied: the nearest occupied
+        cell to any free point is one of them) and the field is recomputed around cells no longer
+        occupied. Only cells within ``map_reach_m`` of the vehicle are examined (the map changes only
+        within the sensors' reach of the vehicle's positions since the last decision); without it,
+        the whole ``reach_m``.
+        """
         g = self.grid
         if g._log is None:
-            return False
-        if g.occupied_centers_near(x_m, y_m, reach_m).shape[0] == 0:
             return False
         if self._field is None:
             self._field = np.full(self._field_shape, _BIG, dtype=np.float32)
             self._stamped = np.zeros((g.ny, g.nx), dtype=np.uint8)
+        sync_m = reach_m if self.map_reach_m is None else self.map_reach_m
         res = g.resolution_m
-        ix0 = max(int(math.floor((x_m - reach_m - g.xmin_m) / res)), 0)
-        ix1 = min(int(math.floor((x_m + reach_m - g.xmin_m) / res)), g.nx - 1)
-        iy0 = max(int(math.floor((y_m - reach_m - g.ymin_m) / res)), 0)
-        iy1 = min(int(math.floor((y_m + reach_m - g.ymin_m) / res)), g.ny - 1)
-        _sync_field(g.log_odds, g._blocks, _BLOCK, np.float32(g.l_occupied), self._stamped, self._field,
-                    ix0, ix1, iy0, iy1, self._stamp_r, res, self._field_res)
-        return True
+        ix0 = max(int(math.floor((x_m - sync_m - g.xmin_m) / res)), 0)
+        ix1 = min(int(math.floor((x_m + sync_m - g.xmin_m) / res)), g.nx - 1)
+        iy0 = max(int(math.floor((y_m - sync_m - g.ymin_m) / res)), 0)
+        iy1 = min(int(math.floor((y_m + sync_m - g.ymin_m) / res)), g.ny - 1)
+        if ix0 <= ix1 and iy0 <= iy1:
+            _sync_field(g.log_odds, g._blocks, _BLOCK, np.float32(g.l_occupied), self._stamped, self._field,
+                        ix0, ix1, iy0, iy1, self._stamp_r, res, self._field_res)
+        return g.occupied_centers_near(x_m, y_m, reach_m).shape[0] > 0
 
     def _observed_window(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, float, float]:
         """A bool window (map cells) of observed space around (x, y), dilated by ``observed_dilation_m``,
@@ -261,8 +271,6 @@ class RecedingHorizonPlanner:
 
 # ---- compiled kernels (numba) ---------------------------------------------------------------------
 _BIG = 1.0e9
-# Largest distance field kept at half the map's cell size (float32 cells: 64 MB).
-_MAX_FIELD_CELLS = 16_000_000
 
 
 @numba.njit(cache=True, nogil=True)
@@ -289,33 +297,34 @@ def _sync_field(lo, blocks, bs, l_occ, stamped, field, ix0, ix1, iy0, iy1, radiu
     map's blocks of ``bs`` x ``bs`` cells flagged in ``blocks`` (ever hit) can hold occupied cells."""
     ny, nx = lo.shape
     fny, fnx = field.shape
-    # Cells no longer occupied: unstamp them, and note the box they span.
-    rx0, rx1, ry0, ry1 = nx, -1, ny, -1
+    rc = int(math.ceil(radius / gres)) + 1
+    scale = gres / fres
     for by in range(iy0 // bs, iy1 // bs + 1):
         for bx in range(ix0 // bs, ix1 // bs + 1):
             if not blocks[by, bx]:
                 continue
+            # Cells of this block no longer occupied: unstamp them, then recompute the field around
+            # them (the box they span, plus the stamp radius) from the cells still stamped.
+            rx0, rx1, ry0, ry1 = nx, -1, ny, -1
             for iy in range(max(by * bs, iy0), min(by * bs + bs - 1, iy1) + 1):
                 for ix in range(max(bx * bs, ix0), min(bx * bs + bs - 1, ix1) + 1):
                     if stamped[iy, ix] and not lo[iy, ix] > l_occ:
                         stamped[iy, ix] = 0
                         rx0, rx1 = min(rx0, ix), max(rx1, ix)
                         ry0, ry1 = min(ry0, iy), max(ry1, iy)
-    if rx1 >= 0:
-        # Recompute the field around them from the cells still stamped.
-        rc = int(math.ceil(radius / gres)) + 1
-        scale = gres / fres
-        jx0 = max(int((rx0 - rc) * scale), 0)
-        jx1 = min(int((rx1 + rc + 1) * scale), fnx - 1)
-        jy0 = max(int((ry0 - rc) * scale), 0)
-        jy1 = min(int((ry1 + rc + 1) * scale), fny - 1)
-        for jy in range(jy0, jy1 + 1):
-            for jx in range(jx0, jx1 + 1):
-                field[jy, jx] = _BIG
-        for iy in range(max(ry0 - 2 * rc, 0), min(ry1 + 2 * rc, ny - 1) + 1):
-            for ix in range(max(rx0 - 2 * rc, 0), min(rx1 + 2 * rc, nx - 1) + 1):
-                if stamped[iy, ix]:
-                    _stamp(field, ix, iy, gres, fres, radius, jx0, jx1, jy0, jy1)
+            if rx1 < 0:
+                continue
+            jx0 = max(int((rx0 - rc) * scale), 0)
+            jx1 = min(int((rx1 + rc + 1) * scale), fnx - 1)
+            jy0 = max(int((ry0 - rc) * scale), 0)
+            jy1 = min(int((ry1 + rc + 1) * scale), fny - 1)
+            for jy in range(jy0, jy1 + 1):
+                for jx in range(jx0, jx1 + 1):
+                    field[jy, jx] = _BIG
+            for iy in range(max(ry0 - 2 * rc, 0), min(ry1 + 2 * rc, ny - 1) + 1):
+                for ix in range(max(rx0 - 2 * rc, 0), min(rx1 + 2 * rc, nx - 1) + 1):
+                    if stamped[iy, ix]:
+                        _stamp(field, ix, iy, gres, fres, radius, jx0, jx1, jy0, jy1)
     # Newly occupied cells on the edge of what is occupied: stamp them.
     for by in range(iy0 // bs, iy1 // bs + 1):
         for bx in range(ix0 // bs, ix1 // bs + 1):

@@ -334,7 +334,8 @@ def simulate(
             avoidance = RecedingHorizonPlanner(grid, config.planner, max_bank_rad=max_bank,
                                                collision_radius_m=r_collision, margin_m=avoid_cfg.margin_m,
                                                hysteresis_m=avoid_cfg.hysteresis_m,
-                                               pursuit_gain=config.guidance.heading_kp)
+                                               pursuit_gain=config.guidance.heading_kp,
+                                               map_reach_m=_map_reach_m(range_sensors, airspeed, config,))
     plans_ahead = isinstance(avoidance, RecedingHorizonPlanner)
     max_duration = config.max_duration_s or mission.max_duration_s or (
         3.0 * mission.route_length_m() / airspeed + 120.0)
@@ -558,6 +559,18 @@ def simulate(
         waypoints_m=np.asarray(mission.waypoints_m, dtype=float),
         origin_m=mission.origin_m,
     )
+
+
+def _map_reach_m(range_sensors, airspeed_mps: float, config: SimConfig) -> float | None:
+    """How far from the vehicle the map can change between two planner decisions (m): the farthest a
+    sensor writes (its ``map_reach_m``, else its range), plus twice the distance flown between decisions
+    at the airspeed plus the steady wind plus 5 m/s of gusts, plus two cells; None if unbounded."""
+    ranges = [float(s.map_reach_m(config.map_resolution_m)) if callable(getattr(s, "map_reach_m", None))
+              else float(s.range_max_m) for s in range_sensors]
+    if not ranges or not all(math.isfinite(r) for r in ranges):
+        return None
+    ground_mps = airspeed_mps + math.hypot(*config.wind.steady_mps) + 5.0
+    return max(ranges) + 2.0 * ground_mps / config.avoidance.rate_hz + 2.0 * config.map_resolution_m
 
 
 def _log_nav(nav, entry, t, x, y, z, psi, phi, gamma, v, phi_prev, gamma_prev, dt, wind_w) -> None:

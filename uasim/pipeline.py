@@ -492,9 +492,12 @@ def _collision_report(scene, result, obstacle_band_m: float, near_m: float) -> d
     Whether the map held it is asked of the struck point, not of the whole tree: a 2-D scanner that
     cuts a crown near its base maps a narrow outline while the vehicle strikes the crown's wider part
     just above the scan plane, which the map never held. ``in_map``: a range return (within the map's
-    obstacle band) landed, or the map ends with an occupied cell, within ``near_m`` in plan of the
-    struck point (``near_m`` = the avoidance margin plus a map cell: anything that near, the planner's
-    margin was meant to keep clear of); ``in_map_before_s``: how long before the collision the first
+    obstacle band) landed within ``near_m`` in plan of the struck point, or the map ends with an
+    occupied cell centre within ``near_m`` plus half a cell diagonal of it. ``near_m`` is the
+    avoidance margin: a planner that keeps the vehicle's centre the collision radius plus the margin
+    from every mapped point cannot strike a surface within the margin of one, so a collision with a
+    struck point that near is the planner's, and one farther from anything mapped is the map's (the
+    sensor's). ``in_map_before_s``: how long before the collision the first
     such return landed (None if none did; a sensor that writes the map itself, the oracle, leaves no
     returns); ``returns_on_obstacle`` / ``obstacle_in_map_before_s``: the returns on the struck
     obstacle anywhere (same instance and class) and how long before the collision the first landed.
@@ -526,9 +529,10 @@ def _collision_report(scene, result, obstacle_band_m: float, near_m: float) -> d
             count = int(on.sum())
             if count:
                 seen_at = float(times[on].min())
-    occ = result.grid.occupied_centers_near(float(point[0]), float(point[1]), near_m)
+    near_cell = near_m + result.grid.resolution_m * math.sqrt(0.5)
+    occ = result.grid.occupied_centers_near(float(point[0]), float(point[1]), near_cell)
     in_map = near_at is not None or bool(
-        occ.shape[0] and np.min(np.hypot(occ[:, 0] - point[0], occ[:, 1] - point[1])) <= near_m)
+        occ.shape[0] and np.min(np.hypot(occ[:, 0] - point[0], occ[:, 1] - point[1])) <= near_cell)
     return {
         "t_s": t_c,
         "position_m": [float(v) for v in where[0]],
@@ -581,6 +585,23 @@ def _prepare_scene(scene, mission, aircraft, range_sensors) -> bool:
     return scene.prepare(mission.path_points_m(), reach_m + stray_m)
 
 
+# The feasibility answer depends on the forest, the mission and the aircraft's limits only, not on the
+# sensors: a sweep that flies several suites through the same forests asks it once per forest and
+# process. Keyed by those inputs (generated forests only; a scene file may change under its name).
+_FEASIBILITY_CACHE: dict[str, Any] = {}
+_FEASIBILITY_CACHE_SIZE = 512
+
+
+def _feasibility_key(config: FlyConfig, mission, kwargs) -> str | None:
+    if config.forest_config is None:
+        return None
+    forest = {**config.forest_config.to_dict(), "seed": config.forest_seed_used}
+    text = json.dumps(_plain({"forest": forest, "mission": _fields(mission), "site": config.sim_config.site_altitude_m,
+                              **{k: (dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v)
+                                 for k, v in kwargs.items()}}), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
     from flightsim.oracle import OracleConfig, OracleSensor
     from flightsim.protocols import SensorLoad
@@ -613,12 +634,19 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
         t1 = time.perf_counter()
         sim_cfg = config.sim_config
         r_col = sim_cfg.collision_radius_m if sim_cfg.collision_radius_m is not None else 0.5 * aircraft.span_m
-        reference = check_feasibility(
-            scene, mission,
+        kwargs = dict(
             airspeed_mps=check_mission_airspeed(aircraft, mission, config.total_mass_kg, sim_cfg.site_altitude_m),
             max_bank_rad=aircraft.max_bank_rad, collision_radius_m=r_col,
             config=FeasibilityConfig(margin_m=sim_cfg.avoidance.margin_m),
         )
+        key = _feasibility_key(config, mission, kwargs)
+        reference = _FEASIBILITY_CACHE.get(key) if key is not None else None
+        if reference is None:
+            reference = check_feasibility(scene, mission, **kwargs)
+            if key is not None:
+                _FEASIBILITY_CACHE[key] = reference
+                while len(_FEASIBILITY_CACHE) > _FEASIBILITY_CACHE_SIZE:
+                    _FEASIBILITY_CACHE.pop(next(iter(_FEASIBILITY_CACHE)))
         feasibility_s = time.perf_counter() - t1
         t0 += feasibility_s
     result = simulate(
@@ -631,8 +659,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
     summary = dict(result.summary())
     summary["map"] = _map_statistics(scene.tree_table, result.trajectory, result.lidar_hits_w, range_m)
     sim_cfg = config.sim_config
-    summary["collision"] = _collision_report(scene, result, sim_cfg.obstacle_band_m,
-                                             sim_cfg.avoidance.margin_m + sim_cfg.map_resolution_m)
+    summary["collision"] = _collision_report(scene, result, sim_cfg.obstacle_band_m, sim_cfg.avoidance.margin_m)
     summary["aircraft"] = dataclasses.asdict(aircraft)
     summary["sensors"] = [
         {"name": c.name, "type": c.type, "mass_kg": float(c.mass_kg), "power_w": float(c.power_w)}
@@ -663,7 +690,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
         forest_usd=forest_bytes,
         nav_log=dict(result.nav_log),
         timings_s={"flight": flight_s, "prepare": prepare_s,
-                   **({} if reference is None else {"feasibility": reference.wall_s})},
+                   **({} if reference is None else {"feasibility": feasibility_s})},
         reference_path_m=np.zeros((0, 3)) if reference is None else reference.path_m,
     )
 
@@ -685,8 +712,8 @@ RECORD_FIELDS: dict[str, str] = {
     "maneuvers_per_km": "avoidance_maneuvers per km flown",
     "min_clearance_m": "smallest true clearance met, m (inf with nothing to hit)",
     "collision_what": "what a collision struck: trunk | crown | ground | other ('' without a collision)",
-    "collision_seen": "1 if the map held the struck point (a return or occupied cell within the avoidance margin "
-                      "plus a cell of it) before the collision, else 0",
+    "collision_seen": "1 if the map held the struck point (a return within the avoidance margin of it, in plan) "
+                      "before the collision, else 0",
     "collision_in_map_s": "how long before the collision the first such return landed, s (NaN if none or no "
                           "collision)",
     "feasible": "the feasibility reference's answer: true | false | unknown ('' when not asked)",

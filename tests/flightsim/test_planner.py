@@ -118,7 +118,7 @@ def test_the_distance_field_matches_brute_force_after_cells_appear_and_clear():
                 grid.update(RangeScan(origin_w=(-45.0, 0.0, 10.0), endpoints_w=ends, hit=np.zeros(200, bool)))
         planner._sync(0.0, 0.0, 60.0)
         occ = grid.occupied_centers()
-        fy, fx = np.meshgrid(np.arange(200, 600, 7), np.arange(200, 600, 7), indexing="ij")
+        fy, fx = np.meshgrid(np.arange(100, 300, 3), np.arange(100, 300, 3), indexing="ij")
         cx = grid.xmin_m + (fx + 0.5) * planner._field_res
         cy = grid.ymin_m + (fy + 0.5) * planner._field_res
         d = np.min(np.hypot(cx[..., None] - occ[:, 0], cy[..., None] - occ[:, 1]), axis=-1)
