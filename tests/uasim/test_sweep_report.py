@@ -389,3 +389,21 @@ def test_collision_table_counts_what_was_struck_and_what_the_map_held(tmp_path):
     write_report(table, _meta([]), tmp_path)
     md = (tmp_path / "report.md").read_text()
     assert "### Collisions" in md and "| 0 | 6 | 1 | 3 | 1 | 1 | 4 (66.7% [30.0, 90.3]) | 3 (50.0%" in md
+
+
+def test_success_over_feasible_forests_counts_only_runs_the_reference_called_feasible(tmp_path):
+    rng = np.random.default_rng(13)
+    outcomes = [["completed"] * 5 + ["collision"] * 4 + ["error"]]
+    table = _table([{}], outcomes, rng)
+    table["feasible"] = ["true", "true", "true", "false", "unknown", "true", "false", "true", "true", "true"]
+    f = summarise(table, _meta([]))["points"][0]["feasibility"]
+    # Feasible and finished: rows 0, 1, 2, 5, 7, 8 (row 9 errored); of those 0, 1, 2 completed.
+    assert (f["true"], f["false"], f["unknown"], f["successes"]) == (6, 2, 1, 3)
+    ci = stats.binomtest(3, 6).proportion_ci(confidence_level=0.95, method="wilson")
+    assert f["success_rate"] == 0.5 and f["success_ci95"] == pytest.approx([ci.low, ci.high])
+    write_report(table, _meta([]), tmp_path)
+    md = (tmp_path / "report.md").read_text()
+    assert "### Feasible forests" in md and "| 0 | 6 | 2 | 1 | 3/6 | 50.0% [18.8, 81.2] |" in md
+    # Without the column, or never asked, there is no feasibility entry.
+    table["feasible"] = ""
+    assert summarise(table, _meta([]))["points"][0]["feasibility"] is None

@@ -416,6 +416,25 @@ def _collisions(g: pd.DataFrame) -> dict[str, Any] | None:
             "seen_over_1s": int(long_seen.sum()), "seen_over_1s_share": long_share, "seen_over_1s_ci95": long_ci}
 
 
+def _feasibility(g: pd.DataFrame) -> dict[str, Any] | None:
+    """The feasibility reference's answers over a point's runs and the success rate over the forests it
+    called feasible, with a Wilson interval; None where the sweep did not ask it."""
+    if "feasible" not in g.columns:
+        return None
+    answer = g["feasible"].astype(str)
+    asked = answer.isin(["true", "false", "unknown"]).to_numpy(bool)
+    if not asked.any():
+        return None
+    ok = g["_ok"].to_numpy(bool)
+    feasible = (answer == "true").to_numpy(bool) & ok
+    n = int(feasible.sum())
+    k = int((g["_success"].to_numpy(bool) & feasible).sum())
+    rate, ci = _wilson(k, n)
+    return {"asked": int(asked.sum()), **{a: int(((answer == a).to_numpy(bool) & ok).sum())
+                                          for a in ("true", "false", "unknown")},
+            "successes": k, "success_rate": rate, "success_ci95": ci}
+
+
 def _point_entry(point: int, g: pd.DataFrame, factors: Sequence[_Factor]) -> dict[str, Any]:
     """The statistics of one design point from its rows ``g`` (see :func:`summarise`)."""
     first = g.iloc[0]
@@ -439,6 +458,7 @@ def _point_entry(point: int, g: pd.DataFrame, factors: Sequence[_Factor]) -> dic
     wall = pd.to_numeric(g["wall_s"], errors="coerce").to_numpy(float) if "wall_s" in g.columns else np.empty(0)
     return {
         "collisions": _collisions(g),
+        "feasibility": _feasibility(g),
         "point": point,
         "case_id": str(first["case_id"]) if "case_id" in g.columns else None,
         "label": _point_label(values, factors),
@@ -778,12 +798,27 @@ def _markdown(s: dict[str, Any], images: Sequence[str]) -> str:
     lines += ["", "### Outcomes", ""]
     lines += _table(["#"] + names, [[p["point"]] + [p["outcomes"].get(o, 0) for o in names] for p in s["points"]],
                     "r" * (len(names) + 1))
+    if any(p.get("feasibility") for p in s["points"]):
+        lines += ["", "### Feasible forests", "",
+                  "The feasibility reference's answer for each run's forest (a hybrid A* over the aircraft's "
+                  "turn radius through the mission, in the true geometry), and the success rate over the "
+                  "forests it called feasible, with its Wilson 95% interval.", ""]
+        rows = []
+        for p in s["points"]:
+            f = p.get("feasibility")
+            if not f:
+                continue
+            rows.append([p["point"], f["true"], f["false"], f["unknown"], f"{f['successes']}/{f['true']}",
+                         _pct_ci(f["success_rate"], f["success_ci95"])])
+        lines += _table(["#", "feasible", "infeasible", "unknown", "completed (feasible)", "success (feasible)"],
+                        rows, "rrrrrr")
     if any(p.get("collisions") for p in s["points"]):
         lines += ["", "### Collisions", "",
-                  "What each collision struck (the nearest surface's class and material), and how many struck an "
-                  "obstacle the vehicle's map already held (a LIDAR return on it within the map's obstacle band "
-                  f"before the collision), at all and for more than {SEEN_FOR_S:g} s (about the time to turn away), "
-                  "with Wilson 95% intervals.", ""]
+                  "What each collision struck (the nearest surface's class and material), and how many struck a "
+                  "point the vehicle's map already held (a range return within the avoidance margin of it, in "
+                  f"plan, before the collision), at all and for more than {SEEN_FOR_S:g} s (about the time to "
+                  "turn away), with Wilson 95% intervals. A collision with a point the map never held is the "
+                  "sensor's; one the map held for longer than the turn takes is the planner's.", ""]
         rows = []
         for p in s["points"]:
             c = p.get("collisions")
