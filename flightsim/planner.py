@@ -16,13 +16,16 @@ still escape:
   every sample within ``known_free_m`` (m of path) of the vehicle lies in space the map has observed
   (a cell, or one within ``observed_dilation_m``, updated by a scan): unknown space near the vehicle
   is not taken as free.
-- Its end state must have an **escape**: a turn at the full bank limit, to the left or to the right,
-  through ``escape_turn_deg`` (180 by default: back along the way it came), clear of every occupied
-  cell. A plan with an escape is a *safe* plan.
-- Among safe plans the cheapest is flown; cost = progress toward the target (the change of distance,
-  per metre of horizon) + heading error at the end (per pi) + a small bank effort + a cost for
-  reversing the side the last plan turned to (the planner remembers its choice, so it does not dither
-  between two gaps) + a cost for passing closer than ``comfort_m`` beyond the inflated radius.
+- Its end state must have an **escape**: two constant-bank arcs (any of the banks), together as long
+  as a full-bank turn through ``escape_turn_deg`` (180 by default: 72 m at 15 m/s), clear of every
+  occupied cell. A plan with an escape is a *safe* plan.
+- Among safe plans the cheapest is flown; cost = progress toward the target (the change of the Dubins
+  distance, turn then straight at the turn radius, into the target's acceptance disc, per metre of
+  horizon: a target just beside the vehicle inside its turning circle counts as far, so the planner
+  swings wide instead of circling it) + a small bank effort + a cost for reversing the side the last
+  plan turned to (the planner remembers its choice, so it does not dither between two gaps) + a cost
+  for passing closer than ``comfort_m`` beyond the inflated radius (+ optionally the heading error at
+  the end, ``heading_cost``).
 - When no plan is safe, the cheapest clear plan is flown; when none is clear, the plan that stays
   clear longest. ``statistics()`` counts how often each happened.
 
@@ -72,7 +75,7 @@ class PlannerConfig:
     comfort_m: float = 2.0
     switch_cost: float = 0.3
     bank_cost: float = 0.05
-    heading_cost: float = 0.5
+    heading_cost: float = 0.0
     clearance_cost: float = 0.3
 
     def __post_init__(self) -> None:
@@ -116,7 +119,8 @@ class RecedingHorizonPlanner:
 
     ``decide(...)`` has the signature of :meth:`flightsim.avoidance.ArcAvoidance.decide`: the bank
     (rad) to fly now and whether it overrides the guidance. ``maneuvers`` counts the overrides that
-    began after a stretch without one; ``plan`` holds the banks of the last plan flown.
+    began after a stretch without one; ``plan`` holds the banks of the last plan flown (NaN for a
+    primitive that follows the guidance's pursuit law).
     """
 
     def __init__(self, grid: OccupancyGrid, config: PlannerConfig = PlannerConfig(), *, max_bank_rad: float,
@@ -136,10 +140,11 @@ class RecedingHorizonPlanner:
         self.map_reach_m = None if map_reach_m is None else check_positive("map_reach_m", map_reach_m)
         self.inflated_radius_m = collision_radius_m + margin_m + grid.resolution_m * math.sqrt(0.5)
         self.banks_rad = np.linspace(-self.max_bank_rad, self.max_bank_rad, config.n_banks)
+        # The search's options per primitive: each bank held, and (NaN) the guidance's pursuit law.
+        self._options = np.append(self.banks_rad, np.nan)
         # The distance field: per map cell, the distance (m) from its centre to the nearest occupied
-        # cell centre within _stamp_r; kept up to date near the vehicle as the map changes (_sync).
-        # (At half the map's cell size it was twice as tight and four times as dear to keep, and flew
-        # no differently.)
+        # cell centre within _stamp_r, and that centre, so a lookup anywhere gives the exact distance
+        # (_lookup); kept up to date near the vehicle as the map changes (_sync).
         self._field_res = grid.resolution_m
         self._field_shape = (grid.ny, grid.nx)
         self._field: np.ndarray | None = None
@@ -191,7 +196,8 @@ class RecedingHorizonPlanner:
                            tx, ty, self.max_bank_rad, escape_m, x0w, y0w, res, self._side, cfg.switch_cost,
                            cfg.bank_cost, cfg.heading_cost, cfg.clearance_cost, self.grid.resolution_m, ox0, oy0,
                            self.hysteresis_m if self.overriding else 0.0, max(acceptance_radius_m, 0.0),
-                           float(n_per), nxt[0], nxt[1], 1.0 if next_target_xy_m is not None else 0.0])
+                           float(n_per), nxt[0], nxt[1], 1.0 if next_target_xy_m is not None else 0.0,
+                           self.pursuit_gain])
         # The guidance's own bank held for the whole horizon first: most decisions end there.
         g_status, g_clear = _guidance_check(params, dist, obs, self.banks_rad, self.pursuit_gain, cfg.depth, n_esc)
         self.last_clearance_m = g_clear
@@ -200,7 +206,7 @@ class RecedingHorizonPlanner:
             self._side = 0.0
             return guidance_bank_rad, False
         self.searches += 1
-        status, first = _search(params, dist, obs, self.banks_rad, cfg.depth, n_per, n_esc)
+        status, first = _search(params, dist, obs, self._options, self.banks_rad, cfg.depth, n_per, n_esc)
         if status == 2:
             self.safe_plans += 1
         elif g_status == 1:
@@ -213,8 +219,13 @@ class RecedingHorizonPlanner:
             self.clear_plans += 1
         else:
             self.blocked_plans += 1
-        self.plan = self.banks_rad[first]
-        bank = float(self.plan[0])
+        self.plan = self._options[first]
+        if math.isnan(self.plan[0]):
+            # The pursuit law as the plan predicted it, not the guidance's own PID output.
+            err = (math.atan2(ty - y_m, tx - x_m) - psi_rad + math.pi) % (2.0 * math.pi) - math.pi
+            bank = min(max(self.pursuit_gain * err, -self.max_bank_rad), self.max_bank_rad)
+        else:
+            bank = float(self.plan[0])
         if bank != 0.0:
             self._side = math.copysign(1.0, bank)
         if not self.overriding:
@@ -236,7 +247,8 @@ class RecedingHorizonPlanner:
         if g._log is None:
             return False
         if self._field is None:
-            self._field = np.full(self._field_shape, _BIG, dtype=np.float32)
+            self._field = np.zeros((3,) + self._field_shape, dtype=np.float64)
+            self._field[0] = _BIG
             self._stamped = np.zeros((g.ny, g.nx), dtype=np.uint8)
         sync_m = reach_m if self.map_reach_m is None else self.map_reach_m
         res = g.resolution_m
@@ -275,8 +287,9 @@ _BIG = 1.0e9
 
 @numba.njit(cache=True, nogil=True)
 def _stamp(field, ix, iy, gres, fres, radius, jx0, jx1, jy0, jy1):  # pragma: no cover - compiled
-    """Lower ``field`` (fine cells jx0..jx1, jy0..jy1 inclusive) to the distance (m) from each fine cell
-    centre to the centre of map cell (ix, iy), within ``radius`` (m)."""
+    """Lower ``field[0]`` (fine cells jx0..jx1, jy0..jy1 inclusive) to the distance (m) from each fine
+    cell centre to the centre of map cell (ix, iy), within ``radius`` (m); ``field[1:3]`` keep the
+    nearest centre (m from the grid's corner)."""
     cx = (ix + 0.5) * gres
     cy = (iy + 0.5) * gres
     rc = int(math.ceil(radius / fres)) + 1
@@ -287,8 +300,10 @@ def _stamp(field, ix, iy, gres, fres, radius, jx0, jx1, jy0, jy1):  # pragma: no
         for jx in range(max(kx - rc, jx0), min(kx + rc, jx1) + 1):
             dx = (jx + 0.5) * fres - cx
             d = math.sqrt(dx * dx + dy * dy)
-            if d <= radius and d < field[jy, jx]:
-                field[jy, jx] = d
+            if d <= radius and d < field[0, jy, jx]:
+                field[0, jy, jx] = d
+                field[1, jy, jx] = cx
+                field[2, jy, jx] = cy
 
 
 @numba.njit(cache=True, nogil=True)
@@ -296,7 +311,7 @@ def _sync_field(lo, blocks, bs, l_occ, stamped, field, ix0, ix1, iy0, iy1, radiu
     """:meth:`RecedingHorizonPlanner._sync` over map cells ix0..ix1, iy0..iy1 (inclusive). Only the
     map's blocks of ``bs`` x ``bs`` cells flagged in ``blocks`` (ever hit) can hold occupied cells."""
     ny, nx = lo.shape
-    fny, fnx = field.shape
+    fny, fnx = field.shape[1], field.shape[2]
     rc = int(math.ceil(radius / gres)) + 1
     scale = gres / fres
     for by in range(iy0 // bs, iy1 // bs + 1):
@@ -320,7 +335,7 @@ def _sync_field(lo, blocks, bs, l_occ, stamped, field, ix0, ix1, iy0, iy1, radiu
             jy1 = min(int((ry1 + rc + 1) * scale), fny - 1)
             for jy in range(jy0, jy1 + 1):
                 for jx in range(jx0, jx1 + 1):
-                    field[jy, jx] = _BIG
+                    field[0, jy, jx] = _BIG
             for iy in range(max(ry0 - 2 * rc, 0), min(ry1 + 2 * rc, ny - 1) + 1):
                 for ix in range(max(rx0 - 2 * rc, 0), min(rx1 + 2 * rc, nx - 1) + 1):
                     if stamped[iy, ix]:
@@ -362,14 +377,25 @@ def _dilate(mask, pad):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _lookup(dist, x0, y0, res, x, y):  # pragma: no cover - compiled
-    """Distance (m) from (x, y) to the nearest occupied cell centre stamped in ``dist``, less half the
-    window cell's diagonal (the sample may lie that far from the cell centre): a lower bound."""
+def _lookup(field, x0, y0, res, x, y):  # pragma: no cover - compiled
+    """Distance (m) from (x, y) to the nearest stamped occupied cell centre: the smallest distance to
+    the nearest centres recorded in the 3 x 3 field cells around it (the nearest centre of a point is
+    that of a cell within one cell of it; the tests check this against brute force), or a large
+    number when none is within the stamp radius."""
     ix = int(math.floor((x - x0) / res))
     iy = int(math.floor((y - y0) / res))
-    if ix < 0 or iy < 0 or iy >= dist.shape[0] or ix >= dist.shape[1]:
+    ny, nx = field.shape[1], field.shape[2]
+    if ix < 0 or iy < 0 or iy >= ny or ix >= nx:
         return _BIG
-    return dist[iy, ix] - 0.7071067811865476 * res
+    px, py = x - x0, y - y0
+    best = _BIG
+    for jy in range(max(iy - 1, 0), min(iy + 1, ny - 1) + 1):
+        for jx in range(max(ix - 1, 0), min(ix + 1, nx - 1) + 1):
+            if field[0, jy, jx] < _BIG:
+                d = math.hypot(px - field[1, jy, jx], py - field[2, jy, jx])
+                if d < best:
+                    best = d
+    return best
 
 
 @numba.njit(cache=True, nogil=True)
@@ -409,9 +435,22 @@ def _primitive(p, dist, obs, x, y, psi, bank, s0, n):  # pragma: no cover - comp
     unknown = False
     reached = False
     xe, ye, pe = x, y, psi
+    pursuit = math.isnan(bank)
+    dt = tp / n
     for k in range(1, n + 1):
         t = tp * k / n
-        xe, ye, pe = _arc(x, y, psi, v, bank, t)
+        if pursuit:
+            # The guidance's own law: bank proportional to the heading error to the target.
+            err = math.atan2(ty - ye, tx - xe) - pe
+            err = (err + math.pi) % (2.0 * math.pi) - math.pi
+            b = min(max(p[29] * err, -p[10]), p[10])
+            w = 9.80665 * math.tan(b) / v
+            mid = pe + 0.5 * w * dt
+            xe += v * dt * math.cos(mid)
+            ye += v * dt * math.sin(mid)
+            pe += w * dt
+        else:
+            xe, ye, pe = _arc(x, y, psi, v, bank, t)
         if acc > 0.0 and blocked_at < 0.0 and math.hypot(tx - xe, ty - ye) <= acc:
             reached = True
         d = _lookup(dist, x0w, y0w, res, xe, ye) - r_inf
@@ -426,50 +465,98 @@ def _primitive(p, dist, obs, x, y, psi, bank, s0, n):  # pragma: no cover - comp
 
 
 @numba.njit(cache=True, nogil=True)
+def _arc_clear(p, dist, x, y, psi, bank, t_s, n):  # pragma: no cover - compiled
+    """Whether holding ``bank`` for ``t_s`` s from (x, y, psi) stays clear (``n`` samples)."""
+    v, r_inf = p[3], p[5]
+    x0w, y0w, res = p[12], p[13], p[14]
+    for k in range(1, n + 1):
+        xe, ye, _ = _arc(x, y, psi, v, bank, t_s * k / n)
+        if _lookup(dist, x0w, y0w, res, xe, ye) < r_inf:
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
 def _escape_clear(p, dist, banks, x, y, psi, n_esc):  # pragma: no cover - compiled
-    """Whether some constant-bank arc from (x, y, psi), one of ``banks``, stays clear for the escape
-    distance (tried from the tightest turns, which leave a pocket soonest, to wings level)."""
+    """Whether the vehicle can leave (x, y, psi) clear for the escape distance: two constant-bank arcs
+    of half of it each, any of ``banks`` (the first tried from the tightest turns, which leave a
+    pocket soonest, to wings level)."""
     if n_esc == 0:
         return True
-    v, r_inf, escape_m = p[3], p[5], p[11]
-    x0w, y0w, res = p[12], p[13], p[14]
-    t_esc = escape_m / v
+    v, escape_m = p[3], p[11]
+    t_half = 0.5 * escape_m / v
+    n_half = max(2, (n_esc + 1) // 2)
     a = banks.shape[0]
     for i in range(a):
-        b = banks[i // 2] if i % 2 == 0 else banks[a - 1 - i // 2]
-        ok = True
-        for k in range(1, n_esc + 1):
-            xe, ye, _ = _arc(x, y, psi, v, b, t_esc * k / n_esc)
-            if _lookup(dist, x0w, y0w, res, xe, ye) < r_inf:
-                ok = False
-                break
-        if ok:
-            return True
+        b1 = banks[i // 2] if i % 2 == 0 else banks[a - 1 - i // 2]
+        if not _arc_clear(p, dist, x, y, psi, b1, t_half, n_half):
+            continue
+        x1, y1, psi1 = _arc(x, y, psi, v, b1, t_half)
+        for j in range(a):
+            b2 = banks[j // 2] if j % 2 == 0 else banks[a - 1 - j // 2]
+            if _arc_clear(p, dist, x1, y1, psi1, b2, t_half, n_half):
+                return True
     return False
 
 
 @numba.njit(cache=True, nogil=True)
+def _dubins_to_disc(x, y, psi, tx, ty, radius, accept):  # pragma: no cover - compiled
+    """Length (m) of the shortest turn-then-straight path (at turn radius ``radius``) from the pose
+    (x, y, psi) into the disc of radius ``accept`` around (tx, ty): the Dubins distance to a point
+    (Bui, Soueres, Boissonnat and Laumond, "Shortest path synthesis for Dubins non-holonomic robot",
+    ICRA 1994: a circular arc, then a straight tangent, on one side or the other), less the disc's
+    radius. A disc inside the turning circle on one side is reached by the other. Unlike the straight
+    distance, it knows that a target just beside the vehicle takes a loop to reach."""
+    best = _BIG
+    for side in (1.0, -1.0):  # +1 left (counter-clockwise), -1 right
+        cx = x - side * radius * math.sin(psi)
+        cy = y + side * radius * math.cos(psi)
+        d = math.hypot(tx - cx, ty - cy)
+        a_v = math.atan2(y - cy, x - cx)
+        a_p = math.atan2(ty - cy, tx - cx)
+        if abs(d - radius) <= accept:
+            # The turning circle itself passes through the disc: fly the arc to the point nearest it.
+            theta = ((a_p - a_v) * side) % (2.0 * math.pi)
+            length = max(radius * theta - accept, 0.0)
+        elif d > radius:
+            a_t = a_p - side * math.acos(radius / d)
+            theta = ((a_t - a_v) * side) % (2.0 * math.pi)
+            length = max(radius * theta + math.sqrt(d * d - radius * radius) - accept, 0.0)
+        else:
+            continue  # the disc lies inside this turning circle
+        if length < best:
+            best = length
+    if best == _BIG:
+        best = math.hypot(tx - x, ty - y) + math.pi * radius
+    return best
+
+
+@numba.njit(cache=True, nogil=True)
 def _cost(p, x_end, y_end, psi_end, banks_sum, first_bank, min_clear, horizon_m, reached):  # pragma: no cover - compiled
-    """A plan's cost (module doc). A plan that enters the target's acceptance radius scores -1 for it,
-    and its progress and heading are then measured toward the next target."""
-    x, y, tx, ty = p[0], p[1], p[8], p[9]
+    """A plan's cost (module doc): progress is the drop in the Dubins distance to the target's
+    acceptance disc (:func:`_dubins_to_disc`) per metre of horizon. A plan that enters the disc scores
+    -1 for it, and its progress is then measured toward the next target."""
+    x, y, psi, tx, ty = p[0], p[1], p[2], p[8], p[9]
     bank_max, side = p[10], p[15]
     w_switch, w_bank, w_head, w_clear, comfort = p[16], p[17], p[18], p[19], p[6]
     acc = p[24]
+    turn_r = p[3] * p[3] / (9.80665 * math.tan(bank_max))
     c = 0.0
     if reached:
         c = -1.0
         x, y = tx, ty
+        psi = math.atan2(ty - p[1], tx - p[0])  # arriving roughly along the line from here
         tx, ty = p[26], p[27]
         if p[28] == 0.0:  # the last target: nothing further to steer for
             tx, ty = x_end + math.cos(psi_end), y_end + math.sin(psi_end)
         acc = 0.0
-    d_now = max(math.hypot(tx - x, ty - y) - acc, 0.0)
-    d_end = max(math.hypot(tx - x_end, ty - y_end) - acc, 0.0)
+    d_now = _dubins_to_disc(x, y, psi, tx, ty, turn_r, acc)
+    d_end = _dubins_to_disc(x_end, y_end, psi_end, tx, ty, turn_r, acc)
     c += (d_end - d_now) / horizon_m
-    err = math.atan2(ty - y_end, tx - x_end) - psi_end
-    err = (err + math.pi) % (2.0 * math.pi) - math.pi
-    c += w_head * abs(err) / math.pi
+    if w_head > 0.0:
+        err = math.atan2(ty - y_end, tx - x_end) - psi_end
+        err = (err + math.pi) % (2.0 * math.pi) - math.pi
+        c += w_head * abs(err) / math.pi
     c += w_bank * banks_sum / bank_max
     if side != 0.0 and first_bank * side < 0.0:
         c += w_switch
@@ -522,10 +609,11 @@ def _guidance_check(p, dist, obs, banks, gain, n_total, n_esc):  # pragma: no co
 
 
 @numba.njit(cache=True, nogil=True)
-def _search(p, dist, obs, banks, depth, n_per, n_esc):  # pragma: no cover - compiled
-    """Breadth-first search over ``len(banks) ** depth`` plans (module doc). Returns (status: 2 safe,
-    1 clear, 0 none clear; the bank indices (depth,) of the plan chosen)."""
-    a = banks.shape[0]
+def _search(p, dist, obs, options, banks, depth, n_per, n_esc):  # pragma: no cover - compiled
+    """Breadth-first search over ``len(options) ** depth`` plans (module doc; an option is a bank held,
+    or NaN for the guidance's pursuit law; escapes use ``banks``). Returns (status: 2 safe, 1 clear, 0
+    none clear; the option indices (depth,) of the plan chosen)."""
+    a = options.shape[0]
     v, tp = p[3], p[4]
     seg_m = v * tp
     # Nodes of every level in one array: level L holds a**(L+1) nodes, node j's parent is j // a.
@@ -560,11 +648,11 @@ def _search(p, dist, obs, banks, depth, n_per, n_esc):  # pragma: no cover - com
                 nx_[node], ny_[node], npsi[node] = px, py, ppsi
                 nclear[node], reach[node], ok[node], bsum[node], got[node] = pc, preach, False, pb, pg
                 continue
-            xe, ye, pe, c, blocked, unk, hit_t = _primitive(p, dist, obs, px, py, ppsi, banks[b], level * seg_m, n_per)
+            xe, ye, pe, c, blocked, unk, hit_t = _primitive(p, dist, obs, px, py, ppsi, options[b], level * seg_m, n_per)
             got[node] = pg or hit_t
             nx_[node], ny_[node], npsi[node] = xe, ye, pe
             nclear[node] = min(pc, c)
-            bsum[node] = pb + abs(banks[b])
+            bsum[node] = pb + (0.0 if math.isnan(options[b]) else abs(options[b]))
             if blocked >= 0.0:
                 reach[node] = blocked
                 ok[node] = False
@@ -584,7 +672,8 @@ def _search(p, dist, obs, banks, depth, n_per, n_esc):  # pragma: no cover - com
         first = j
         for _ in range(depth - 1):
             first //= a
-        costs[j] = _cost(p, nx_[node], ny_[node], npsi[node], bsum[node], banks[first], nclear[node], horizon_m,
+        first_bank = 0.0 if math.isnan(options[first]) else options[first]
+        costs[j] = _cost(p, nx_[node], ny_[node], npsi[node], bsum[node], first_bank, nclear[node], horizon_m,
                          got[node])
     order = np.argsort(costs)
     best_clear = -1

@@ -176,7 +176,8 @@ class FlyConfig:
 
     ``feasibility``: before the flight, ask the feasibility reference (:mod:`flightsim.feasibility`)
     whether any path through the mission exists in the true geometry at the aircraft's turn radius,
-    keeping the collision radius plus the avoidance margin clear (``summary["feasibility"]``).
+    keeping clear by what the planner keeps from its map: the collision radius, the avoidance margin
+    and half a map cell's diagonal (``summary["feasibility"]``).
 
     Seeds (module docstring): ``seed`` drives everything; ``forest_seed`` (the generated forest's own
     seed) and ``noise_seed`` (sensor noise and wind) default to streams drawn from it and can be given
@@ -637,7 +638,9 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
         kwargs = dict(
             airspeed_mps=check_mission_airspeed(aircraft, mission, config.total_mass_kg, sim_cfg.site_altitude_m),
             max_bank_rad=aircraft.max_bank_rad, collision_radius_m=r_col,
-            config=FeasibilityConfig(margin_m=sim_cfg.avoidance.margin_m),
+            # The clearance the planner keeps from its map: the margin plus half a map cell's diagonal
+            # (an occupied cell's centre may lie that far from its surface) beyond the collision radius.
+            config=FeasibilityConfig(margin_m=sim_cfg.avoidance.margin_m + sim_cfg.map_resolution_m * math.sqrt(0.5)),
         )
         key = _feasibility_key(config, mission, kwargs)
         reference = _FEASIBILITY_CACHE.get(key) if key is not None else None

@@ -15,7 +15,7 @@ from flightsim.feasibility import check_feasibility
 from flightsim.mapping import OccupancyGrid
 from flightsim.mission import Mission
 from flightsim.oracle import OracleConfig, OracleSensor
-from flightsim.planner import PlannerConfig, RecedingHorizonPlanner, _arc, primitive_path
+from flightsim.planner import PlannerConfig, RecedingHorizonPlanner, _arc, _lookup, primitive_path
 from flightsim.protocols import RangeScan
 from flightsim.simulate import SimConfig, simulate
 from flightsim.wind import WindConfig
@@ -74,7 +74,8 @@ def test_planner_banks_within_the_limit_and_plans_hold_only_its_banks():
     bank, overriding = planner.decide(0.0, 0.0, 0.0, V, 0.0, (300.0, 0.0), 10.0)
     assert overriding and abs(bank) <= MAX_BANK and bank != 0.0
     assert planner.maneuvers == 1 and planner.statistics()["searches"] == 1
-    assert set(np.round(planner.plan, 12)) <= set(np.round(planner.banks_rad, 12))
+    held = planner.plan[~np.isnan(planner.plan)]  # NaN: a primitive that follows the pursuit law
+    assert set(np.round(held, 12)) <= set(np.round(planner.banks_rad, 12))
     # An empty map keeps the guidance.
     free = RecedingHorizonPlanner(OccupancyGrid((-200, -200, 200, 200), 0.5), max_bank_rad=MAX_BANK,
                                   collision_radius_m=1.05)
@@ -122,10 +123,16 @@ def test_the_distance_field_matches_brute_force_after_cells_appear_and_clear():
         cx = grid.xmin_m + (fx + 0.5) * planner._field_res
         cy = grid.ymin_m + (fy + 0.5) * planner._field_res
         d = np.min(np.hypot(cx[..., None] - occ[:, 0], cy[..., None] - occ[:, 1]), axis=-1)
-        got = planner._field[fy, fx].astype(float)
+        got = planner._field[0, fy, fx].astype(float)
         near = d <= planner._stamp_r
         assert np.allclose(got[near], d[near], atol=1e-5)
         assert np.all(got[~near] > planner._stamp_r)
+        # Lookups at arbitrary points give the exact distance to the nearest occupied cell centre.
+        pts = rng.uniform(-45, 45, size=(3000, 2))
+        exact = np.min(np.hypot(pts[:, None, 0] - occ[:, 0], pts[:, None, 1] - occ[:, 1]), axis=1)
+        looked = np.array([_lookup(planner._field, grid.xmin_m, grid.ymin_m, planner._field_res, x, y) for x, y in pts])
+        inside = exact <= planner._stamp_r - planner._field_res
+        assert inside.sum() > 300 and np.allclose(looked[inside], exact[inside], atol=1e-9)
 
 
 def test_the_same_seed_gives_the_same_flight():
