@@ -31,12 +31,18 @@ shortest, since the closed set prunes); ``"false"`` when every reachable state w
 reaching the last target (with this discretisation: a hybrid A* is resolution-complete only in the
 limit, so ``false`` means no path at this resolution); ``"unknown"`` when ``max_expansions`` ran out.
 
-Why our own search instead of OMPL: the ``ompl`` wheels on the package index do not install on every
-platform we support, and OMPL's Dubins state space plans between two poses, not through a sequence of
-acceptance circles; a hybrid A* over the flight model's own primitives is small, deterministic (no
-random sampling, so the same forest gives the same answer), and tested here against closed-form cases
-(a wall, a gap wider than the turn diameter, and an open field, whose path length matches the
-Dubins distance). World frame ENU, metres.
+Why our own search instead of OMPL (``ompl`` 2.0 wheels do install here): OMPL's sampling-based
+planners (RRT*, BIT*) are probabilistically complete, so on a forest with no path they run out of
+time without ever answering "no", and they draw random samples, so the same forest can give
+different answers; a sweep needs ``false`` to mean something and the same seed to give the same
+bytes. Their Dubins state spaces also plan between two poses, while a mission passes through a
+sequence of acceptance discs in any heading. An exhaustive search over the flight model's own
+primitives answers all three: deterministic, it proves infeasibility at its resolution, and the
+target index is part of its state. It is tested here against closed-form cases (a wall, a gap
+narrower than the clearance, a gap wider than the turn diameter, an open field whose path length is
+the straight line, a target behind the start within the Dubins bound). A cross-check against OMPL's
+Dubins RRT* on the same worlds is left for later.
+World frame ENU, metres.
 """
 
 from __future__ import annotations
