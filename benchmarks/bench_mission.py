@@ -1,7 +1,8 @@
 """Mission benchmark: simulated seconds per wall second of the default mission, and where its time goes.
 
 The default ``uasim fly`` mission (1 km forest at 0.001 trees/m^2, 200 m loop) is flown with the 1-degree
-2-D LIDAR, with a VLP-16 and with the oracle; ``mission_planner_share`` is the part of the flight's
+2-D LIDAR (with the receding-horizon planner, and with the arc fan for comparison), with a VLP-16
+and with the oracle; ``mission_planner_share`` is the part of the flight's
 wall time inside the receding-horizon planner, and ``feasibility_s`` the feasibility reference's time
 per default forest. Wall time counts the flight only (``FlightRun.timings_s["flight"]``; forest
 generation and scene loading are reported separately as ``mission_setup_s``; the one-off build of
@@ -75,13 +76,14 @@ def _unpatch(cls, saved) -> None:
             setattr(cls, name, original)
 
 
-def _fly_pipeline(sensors):
+def _fly_pipeline(sensors, sim=None):
     """One default mission through the real pipeline: (duration s, flight wall s, ray-casting s, sensing s,
     setup s, outcome, prepare s)."""
     from scenes.lidar import LidarRangeSensor
     from scenes.raycast import Scene
     from uasim.pipeline import FlyConfig, run_flight
 
+    from flightsim.avoidance import ArcAvoidance
     from flightsim.oracle import OracleSensor
     from flightsim.planner import RecedingHorizonPlanner
 
@@ -92,9 +94,11 @@ def _fly_pipeline(sensors):
     saved_sense = _patch(LidarRangeSensor, ("sense",), sensing)
     saved_oracle = _patch(OracleSensor, ("observe",), sensing)
     saved_plan = _patch(RecedingHorizonPlanner, ("decide",), planning)
+    saved_arc = _patch(ArcAvoidance, ("decide",), planning)
     try:
-        flight = run_flight(FlyConfig(sensors=sensors))
+        flight = run_flight(FlyConfig(sensors=sensors, sim=sim))
     finally:
+        _unpatch(ArcAvoidance, saved_arc)
         _unpatch(RecedingHorizonPlanner, saved_plan)
         _unpatch(OracleSensor, saved_oracle)
         _unpatch(LidarRangeSensor, saved_sense)
@@ -168,10 +172,13 @@ def run() -> list[dict]:
                  "value": round(statistics.median(d / w for d, w, _ in runs), 1), "unit": "sim s / wall s",
                  "outcome": runs[-1][2], "duration_s": runs[-1][0],
                  "note": "flightsim alone: analytic cylinder forest and exact 2-D LIDAR, no Open3D"})
-    suites = {"generic-2d": DEFAULT_SENSORS, "velodyne-vlp16": ("mems-imu", "velodyne-vlp16", "mv-global-shutter"),
-              "oracle": ("mems-imu", "oracle")}
-    for lidar, sensors in suites.items():
-        runs = [_fly_pipeline(sensors) for _ in range(REPEATS_2D if lidar == "generic-2d" else REPEATS)]
+    arc_fan = {"avoidance": {"method": "arc-fan"}}
+    suites = {"generic-2d": (DEFAULT_SENSORS, None),
+              "generic-2d, arc fan": (DEFAULT_SENSORS, arc_fan),
+              "velodyne-vlp16": (("mems-imu", "velodyne-vlp16", "mv-global-shutter"), None),
+              "oracle": (("mems-imu", "oracle"), None)}
+    for lidar, (sensors, sim) in suites.items():
+        runs = [_fly_pipeline(sensors, sim) for _ in range(REPEATS_2D if lidar.startswith("generic-2d") else REPEATS)]
         duration, _, _, _, _, outcome, _, _ = runs[-1]
         factor = statistics.median(r[0] / r[1] for r in runs)
         raycast = statistics.median(r[2] / r[1] for r in runs)
@@ -183,7 +190,7 @@ def run() -> list[dict]:
         rows.append({"name": "mission_planner_share", "lidar": lidar,
                      "value": round(statistics.median(r[7] / r[1] for r in runs), 3),
                      "unit": "fraction of flight wall time", "target": "<= 0.5",
-                     "note": "inside RecedingHorizonPlanner.decide (map sync, guidance check, search)"})
+                     "note": "inside the avoidance's decide (receding horizon: map sync, guidance check, search)"})
         rows.append({"name": "mission_raycast_share", "lidar": lidar, "value": round(raycast, 3),
                      "unit": "fraction of flight wall time",
                      "note": "inside Scene cast / cast_unit_rays / cast_any / clearance_m, outermost calls only"})
