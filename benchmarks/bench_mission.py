@@ -109,15 +109,16 @@ def _fly_pipeline(sensors, sim=None):
 
 
 def _feasibility_times(seeds=range(5)) -> list[tuple[float, str]]:
-    """The feasibility reference on default forests (seeds 0..4): (wall s, answer) each, scene loaded
-    and prepared beforehand, the clearance grid included."""
+    """The feasibility reference as a flight asks it (``uasim.pipeline._feasibility``: the planner's
+    clearance) on default forests (seeds 0..4): (wall s, answer) each, scene loaded and prepared
+    beforehand, the clearance grid included, the per-forest cache emptied."""
     import tempfile
     from pathlib import Path
 
-    from flightsim.feasibility import check_feasibility
     from forestgen.forest import generate_forest
     from forestgen.usd import write_usd
     from scenes.loading import load_scene
+    from uasim import pipeline
     from uasim.pipeline import FlyConfig
 
     out = []
@@ -127,11 +128,10 @@ def _feasibility_times(seeds=range(5)) -> list[tuple[float, str]]:
             path = Path(tmp) / "forest.usdc"
             write_usd(generate_forest(cfg.forest_config), path)
             scene = load_scene(path)
-            ac, mission = cfg.aircraft_config, cfg.mission_config
-            scene.prepare(mission.path_points_m(), 60.0)
+            scene.prepare(cfg.mission_config.path_points_m(), 60.0)
+            pipeline._FEASIBILITY_CACHE.clear()
             t0 = time.perf_counter()
-            r = check_feasibility(scene, mission, airspeed_mps=ac.airspeed_mps, max_bank_rad=ac.max_bank_rad,
-                                  collision_radius_m=0.5 * ac.span_m)
+            r = pipeline._feasibility(cfg, scene)
             out.append((time.perf_counter() - t0, r.feasible))
     return out
 

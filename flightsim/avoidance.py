@@ -198,11 +198,14 @@ class ArcAvoidance:
         guidance_bank_rad: float,
         target_xy_m,
         acceptance_radius_m: float = 0.0,
+        *,
+        next_target_xy_m=None,
     ) -> tuple[float, bool]:
         """Bank (rad) to fly now and whether it overrides ``guidance_bank_rad``.
 
         The look-ahead ends where a straight run would enter the target's ``acceptance_radius_m``
-        (plus the inflated radius): beyond it the vehicle turns for the next target anyway.
+        (plus the inflated radius): beyond it the vehicle turns for the next target anyway, so
+        ``next_target_xy_m`` (taken for the planners' common signature) is not used.
         """
         self.decisions += 1
         cfg = self.config

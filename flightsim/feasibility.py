@@ -56,7 +56,7 @@ import numpy as np
 
 from flightsim.atmosphere import G0_MPS2
 from flightsim.mission import Mission
-from flightsim.protocols import ClearanceQuery
+from flightsim.protocols import ClearanceQuery, clearance_within
 from uasim._numba import numba
 from uasim.config import check_positive, check_range
 from uasim.errors import InputError
@@ -166,11 +166,9 @@ def check_feasibility(
     gx, gy = np.meshgrid(xs, ys)
     free = np.empty((len(altitudes), ny, nx), dtype=np.bool_)
     threshold = need + half_diag
-    upto = getattr(clearance, "clearance_upto_m", None)
     for a, z in enumerate(altitudes):
         q = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)])
-        d = upto(q, threshold + 1.0) if upto is not None else clearance.clearance_m(q)
-        free[a] = (np.asarray(d, dtype=float) > threshold).reshape(ny, nx)
+        free[a] = (clearance_within(clearance, q, threshold + 1.0) > threshold).reshape(ny, nx)
     leg_alt = np.array([altitudes.index(float(z)) for z in route[:, 2]], dtype=np.int64)
     # Remaining straight-line length from each target through the rest (the heuristic's tail).
     legs = np.linalg.norm(np.diff(route[:, :2], axis=0), axis=1) if len(route) > 1 else np.zeros(0)

@@ -32,7 +32,7 @@ from typing import Literal
 import numpy as np
 
 from flightsim.mapping import OccupancyGrid
-from flightsim.protocols import ClearanceQuery
+from flightsim.protocols import ClearanceQuery, clearance_within
 from uasim.config import check_positive, check_range
 from uasim.errors import InputError
 
@@ -180,10 +180,7 @@ class OracleSensor:
 
     def _clearance(self, points: np.ndarray, upto_m: float) -> np.ndarray:
         self.queries += int(points.shape[0])
-        upto = getattr(self.clearance, "clearance_upto_m", None)
-        if upto is not None:
-            return np.asarray(upto(points, upto_m), dtype=float)
-        return np.asarray(self.clearance.clearance_m(points), dtype=float)
+        return clearance_within(self.clearance, points, upto_m)
 
 
 def _split(centre: np.ndarray, half: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -145,8 +145,6 @@ class RecedingHorizonPlanner:
         # The distance field: per map cell, the distance (m) from its centre to the nearest occupied
         # cell centre within _stamp_r, and that centre, so a lookup anywhere gives the exact distance
         # (_lookup); kept up to date near the vehicle as the map changes (_sync).
-        self._field_res = grid.resolution_m
-        self._field_shape = (grid.ny, grid.nx)
         self._field: np.ndarray | None = None
         self._stamped: np.ndarray | None = None
         self._stamp_r = self.inflated_radius_m + config.comfort_m + self.hysteresis_m
@@ -181,11 +179,9 @@ class RecedingHorizonPlanner:
         escape_m = turn_r * math.radians(cfg.escape_turn_deg)
         reach = horizon_m + min(escape_m, 2.0 * turn_r) + r_inf + cfg.comfort_m + 1.0
         if not self._sync(x_m, y_m, reach):
-            self.overriding = False
             self.last_clearance_m = math.inf
-            self._side = 0.0
-            return guidance_bank_rad, False
-        dist, res = self._field, self._field_res
+            return self._keep_guidance(guidance_bank_rad)
+        dist, res = self._field, self.grid.resolution_m
         x0w, y0w = self.grid.xmin_m, self.grid.ymin_m
         obs, ox0, oy0 = self._observed_window(x_m, y_m, cfg.known_free_m + r_inf)
         tx, ty = float(target_xy_m[0]), float(target_xy_m[1])
@@ -199,12 +195,10 @@ class RecedingHorizonPlanner:
                            float(n_per), nxt[0], nxt[1], 1.0 if next_target_xy_m is not None else 0.0,
                            self.pursuit_gain])
         # The guidance's own bank held for the whole horizon first: most decisions end there.
-        g_status, g_clear = _guidance_check(params, dist, obs, self.banks_rad, self.pursuit_gain, cfg.depth, n_esc)
+        g_status, g_clear = _guidance_check(params, dist, obs, self.banks_rad, cfg.depth, n_esc)
         self.last_clearance_m = g_clear
         if g_status == 2:
-            self.overriding = False
-            self._side = 0.0
-            return guidance_bank_rad, False
+            return self._keep_guidance(guidance_bank_rad)
         self.searches += 1
         status, first = _search(params, dist, obs, self._options, self.banks_rad, cfg.depth, n_per, n_esc)
         if status == 2:
@@ -212,9 +206,7 @@ class RecedingHorizonPlanner:
         elif g_status == 1:
             # Nothing safe: the guidance's clear path is as good as any other clear one.
             self.clear_plans += 1
-            self.overriding = False
-            self._side = 0.0
-            return guidance_bank_rad, False
+            return self._keep_guidance(guidance_bank_rad)
         elif status == 1:
             self.clear_plans += 1
         else:
@@ -222,8 +214,7 @@ class RecedingHorizonPlanner:
         self.plan = self._options[first]
         if math.isnan(self.plan[0]):
             # The pursuit law as the plan predicted it, not the guidance's own PID output.
-            err = (math.atan2(ty - y_m, tx - x_m) - psi_rad + math.pi) % (2.0 * math.pi) - math.pi
-            bank = min(max(self.pursuit_gain * err, -self.max_bank_rad), self.max_bank_rad)
+            bank = _pursuit_bank(x_m, y_m, psi_rad, tx, ty, self.pursuit_gain, self.max_bank_rad)
         else:
             bank = float(self.plan[0])
         if bank != 0.0:
@@ -232,6 +223,12 @@ class RecedingHorizonPlanner:
             self.maneuvers += 1
         self.overriding = True
         return bank, True
+
+    def _keep_guidance(self, guidance_bank_rad: float) -> tuple[float, bool]:
+        """Leave control to the guidance: no override, and no side remembered."""
+        self.overriding = False
+        self._side = 0.0
+        return guidance_bank_rad, False
 
     def _sync(self, x_m: float, y_m: float, reach_m: float) -> bool:
         """Bring the distance field up to date with the map and say whether any occupied cell lies within
@@ -247,7 +244,7 @@ class RecedingHorizonPlanner:
         if g._log is None:
             return False
         if self._field is None:
-            self._field = np.zeros((3,) + self._field_shape, dtype=np.float64)
+            self._field = np.zeros((3, g.ny, g.nx), dtype=np.float64)
             self._field[0] = _BIG
             self._stamped = np.zeros((g.ny, g.nx), dtype=np.uint8)
         sync_m = reach_m if self.map_reach_m is None else self.map_reach_m
@@ -258,7 +255,7 @@ class RecedingHorizonPlanner:
         iy1 = min(int(math.floor((y_m + sync_m - g.ymin_m) / res)), g.ny - 1)
         if ix0 <= ix1 and iy0 <= iy1:
             _sync_field(g.log_odds, g._blocks, _BLOCK, np.float32(g.l_occupied), self._stamped, self._field,
-                        ix0, ix1, iy0, iy1, self._stamp_r, res, self._field_res)
+                        ix0, ix1, iy0, iy1, self._stamp_r, res)
         return g.occupied_centers_near(x_m, y_m, reach_m).shape[0] > 0
 
     def _observed_window(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, float, float]:
@@ -286,19 +283,17 @@ _BIG = 1.0e9
 
 
 @numba.njit(cache=True, nogil=True)
-def _stamp(field, ix, iy, gres, fres, radius, jx0, jx1, jy0, jy1):  # pragma: no cover - compiled
-    """Lower ``field[0]`` (fine cells jx0..jx1, jy0..jy1 inclusive) to the distance (m) from each fine
-    cell centre to the centre of map cell (ix, iy), within ``radius`` (m); ``field[1:3]`` keep the
-    nearest centre (m from the grid's corner)."""
-    cx = (ix + 0.5) * gres
-    cy = (iy + 0.5) * gres
-    rc = int(math.ceil(radius / fres)) + 1
-    kx = int(math.floor(cx / fres))
-    ky = int(math.floor(cy / fres))
-    for jy in range(max(ky - rc, jy0), min(ky + rc, jy1) + 1):
-        dy = (jy + 0.5) * fres - cy
-        for jx in range(max(kx - rc, jx0), min(kx + rc, jx1) + 1):
-            dx = (jx + 0.5) * fres - cx
+def _stamp(field, ix, iy, res, radius, jx0, jx1, jy0, jy1):  # pragma: no cover - compiled
+    """Lower ``field[0]`` (cells jx0..jx1, jy0..jy1 inclusive) to the distance (m) from each cell centre
+    to the centre of map cell (ix, iy), within ``radius`` (m); ``field[1:3]`` keep the nearest centre
+    (m from the grid's corner). Cells of ``res`` (m)."""
+    cx = (ix + 0.5) * res
+    cy = (iy + 0.5) * res
+    rc = int(math.ceil(radius / res)) + 1
+    for jy in range(max(iy - rc, jy0), min(iy + rc, jy1) + 1):
+        dy = (jy + 0.5) * res - cy
+        for jx in range(max(ix - rc, jx0), min(ix + rc, jx1) + 1):
+            dx = (jx + 0.5) * res - cx
             d = math.sqrt(dx * dx + dy * dy)
             if d <= radius and d < field[0, jy, jx]:
                 field[0, jy, jx] = d
@@ -307,13 +302,11 @@ def _stamp(field, ix, iy, gres, fres, radius, jx0, jx1, jy0, jy1):  # pragma: no
 
 
 @numba.njit(cache=True, nogil=True)
-def _sync_field(lo, blocks, bs, l_occ, stamped, field, ix0, ix1, iy0, iy1, radius, gres, fres):  # pragma: no cover - compiled
+def _sync_field(lo, blocks, bs, l_occ, stamped, field, ix0, ix1, iy0, iy1, radius, res):  # pragma: no cover - compiled
     """:meth:`RecedingHorizonPlanner._sync` over map cells ix0..ix1, iy0..iy1 (inclusive). Only the
     map's blocks of ``bs`` x ``bs`` cells flagged in ``blocks`` (ever hit) can hold occupied cells."""
     ny, nx = lo.shape
-    fny, fnx = field.shape[1], field.shape[2]
-    rc = int(math.ceil(radius / gres)) + 1
-    scale = gres / fres
+    rc = int(math.ceil(radius / res)) + 1
     for by in range(iy0 // bs, iy1 // bs + 1):
         for bx in range(ix0 // bs, ix1 // bs + 1):
             if not blocks[by, bx]:
@@ -329,17 +322,15 @@ def _sync_field(lo, blocks, bs, l_occ, stamped, field, ix0, ix1, iy0, iy1, radiu
                         ry0, ry1 = min(ry0, iy), max(ry1, iy)
             if rx1 < 0:
                 continue
-            jx0 = max(int((rx0 - rc) * scale), 0)
-            jx1 = min(int((rx1 + rc + 1) * scale), fnx - 1)
-            jy0 = max(int((ry0 - rc) * scale), 0)
-            jy1 = min(int((ry1 + rc + 1) * scale), fny - 1)
+            jx0, jx1 = max(rx0 - rc, 0), min(rx1 + rc + 1, nx - 1)
+            jy0, jy1 = max(ry0 - rc, 0), min(ry1 + rc + 1, ny - 1)
             for jy in range(jy0, jy1 + 1):
                 for jx in range(jx0, jx1 + 1):
                     field[0, jy, jx] = _BIG
             for iy in range(max(ry0 - 2 * rc, 0), min(ry1 + 2 * rc, ny - 1) + 1):
                 for ix in range(max(rx0 - 2 * rc, 0), min(rx1 + 2 * rc, nx - 1) + 1):
                     if stamped[iy, ix]:
-                        _stamp(field, ix, iy, gres, fres, radius, jx0, jx1, jy0, jy1)
+                        _stamp(field, ix, iy, res, radius, jx0, jx1, jy0, jy1)
     # Newly occupied cells on the edge of what is occupied: stamp them.
     for by in range(iy0 // bs, iy1 // bs + 1):
         for bx in range(ix0 // bs, ix1 // bs + 1):
@@ -354,7 +345,7 @@ def _sync_field(lo, blocks, bs, l_occ, stamped, field, ix0, ix1, iy0, iy1, radiu
                     if inner:
                         continue
                     stamped[iy, ix] = 1
-                    _stamp(field, ix, iy, gres, fres, radius, 0, fnx - 1, 0, fny - 1)
+                    _stamp(field, ix, iy, res, radius, 0, nx - 1, 0, ny - 1)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -420,6 +411,23 @@ def _arc(x, y, psi, v, bank, t):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
+def _pursuit_bank(x, y, psi, tx, ty, gain, bank_max):  # pragma: no cover - compiled
+    """The guidance's pursuit law: bank (rad) = ``gain`` x the heading error to (tx, ty), saturated."""
+    err = math.atan2(ty - y, tx - x) - psi
+    err = (err + math.pi) % (2.0 * math.pi) - math.pi
+    return min(max(gain * err, -bank_max), bank_max)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pursuit_step(x, y, psi, tx, ty, v, gain, bank_max, dt):  # pragma: no cover - compiled
+    """One Euler step of ``dt`` s at airspeed ``v`` under :func:`_pursuit_bank` (the heading's
+    midpoint for the position): the new (x, y, psi)."""
+    w = 9.80665 * math.tan(_pursuit_bank(x, y, psi, tx, ty, gain, bank_max)) / v
+    mid = psi + 0.5 * w * dt
+    return x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), psi + w * dt
+
+
+@numba.njit(cache=True, nogil=True)
 def _primitive(p, dist, obs, x, y, psi, bank, s0, n):  # pragma: no cover - compiled
     """Check one primitive from (x, y, psi), path distance ``s0`` (m) at its start, ``n`` samples.
 
@@ -440,15 +448,7 @@ def _primitive(p, dist, obs, x, y, psi, bank, s0, n):  # pragma: no cover - comp
     for k in range(1, n + 1):
         t = tp * k / n
         if pursuit:
-            # The guidance's own law: bank proportional to the heading error to the target.
-            err = math.atan2(ty - ye, tx - xe) - pe
-            err = (err + math.pi) % (2.0 * math.pi) - math.pi
-            b = min(max(p[29] * err, -p[10]), p[10])
-            w = 9.80665 * math.tan(b) / v
-            mid = pe + 0.5 * w * dt
-            xe += v * dt * math.cos(mid)
-            ye += v * dt * math.sin(mid)
-            pe += w * dt
+            xe, ye, pe = _pursuit_step(xe, ye, pe, tx, ty, v, p[29], p[10], dt)
         else:
             xe, ye, pe = _arc(x, y, psi, v, bank, t)
         if acc > 0.0 and blocked_at < 0.0 and math.hypot(tx - xe, ty - ye) <= acc:
@@ -477,6 +477,13 @@ def _arc_clear(p, dist, x, y, psi, bank, t_s, n):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
+def _tightest_first(banks, i):  # pragma: no cover - compiled
+    """The i-th of ``banks`` (sorted, symmetric) in the order tightest left, tightest right, ..., level."""
+    a = banks.shape[0]
+    return banks[i // 2] if i % 2 == 0 else banks[a - 1 - i // 2]
+
+
+@numba.njit(cache=True, nogil=True)
 def _escape_clear(p, dist, banks, x, y, psi, n_esc):  # pragma: no cover - compiled
     """Whether the vehicle can leave (x, y, psi) clear for the escape distance: two constant-bank arcs
     of half of it each, any of ``banks`` (the first tried from the tightest turns, which leave a
@@ -488,13 +495,12 @@ def _escape_clear(p, dist, banks, x, y, psi, n_esc):  # pragma: no cover - compi
     n_half = max(2, (n_esc + 1) // 2)
     a = banks.shape[0]
     for i in range(a):
-        b1 = banks[i // 2] if i % 2 == 0 else banks[a - 1 - i // 2]
+        b1 = _tightest_first(banks, i)
         if not _arc_clear(p, dist, x, y, psi, b1, t_half, n_half):
             continue
         x1, y1, psi1 = _arc(x, y, psi, v, b1, t_half)
         for j in range(a):
-            b2 = banks[j // 2] if j % 2 == 0 else banks[a - 1 - j // 2]
-            if _arc_clear(p, dist, x1, y1, psi1, b2, t_half, n_half):
+            if _arc_clear(p, dist, x1, y1, psi1, _tightest_first(banks, j), t_half, n_half):
                 return True
     return False
 
@@ -566,9 +572,9 @@ def _cost(p, x_end, y_end, psi_end, banks_sum, first_bank, min_clear, horizon_m,
 
 
 @numba.njit(cache=True, nogil=True)
-def _guidance_check(p, dist, obs, banks, gain, n_total, n_esc):  # pragma: no cover - compiled
-    """The guidance's own path over the horizon, predicted as pure pursuit of the target (bank =
-    ``gain`` x heading error, saturated at the bank limit; Euler steps of one sample spacing),
+def _guidance_check(p, dist, obs, banks, n_total, n_esc):  # pragma: no cover - compiled
+    """The guidance's own path over the ``n_total`` primitives of the horizon, predicted as pure
+    pursuit of the target (:func:`_pursuit_step`, Euler steps of one sample spacing),
     ending early where it enters the target's acceptance radius. Returns (2 safe | 1 clear without
     escape | 0 blocked, its smallest clearance (m))."""
     x, y, psi = p[0], p[1], p[2]
@@ -582,14 +588,7 @@ def _guidance_check(p, dist, obs, banks, gain, n_total, n_esc):  # pragma: no co
     best = _BIG
     switched = 0
     for k in range(1, n + 1):
-        err = math.atan2(ty - y, tx - x) - psi
-        err = (err + math.pi) % (2.0 * math.pi) - math.pi
-        bank = min(max(gain * err, -bank_max), bank_max)
-        w = 9.80665 * math.tan(bank) / v
-        mid = psi + 0.5 * w * dt
-        x += v * dt * math.cos(mid)
-        y += v * dt * math.sin(mid)
-        psi += w * dt
+        x, y, psi = _pursuit_step(x, y, psi, tx, ty, v, p[29], bank_max, dt)
         d = _lookup(dist, x0w, y0w, res, x, y) - r_inf
         if d < best:
             best = d

@@ -20,7 +20,7 @@ import numpy as np
 from uasim.config import check_positive
 from uasim.errors import InputError
 
-__all__ = ["ClearanceQuery", "RangeScan", "RangeSensor", "SensorLoad"]
+__all__ = ["ClearanceQuery", "RangeScan", "RangeSensor", "SensorLoad", "clearance_within"]
 
 
 @dataclass(frozen=True)
@@ -81,6 +81,16 @@ class ClearanceQuery(Protocol):
     def clearance_m(self, points_w: np.ndarray) -> np.ndarray:
         """(N,) distances in metres from ``points_w`` (N, 3, world) to the nearest surface."""
         ...
+
+
+def clearance_within(clearance: ClearanceQuery, points_w: np.ndarray, upto_m: float) -> np.ndarray:
+    """(N,) float64 distances (m) from ``points_w`` (N, 3) to the nearest surface, exact below ``upto_m``
+    and at least ``upto_m`` beyond it: the world's optional ``clearance_upto_m(points_w, upto_m)``
+    where it has one (``scenes.Scene`` loads only the geometry within ``upto_m``), else the exact
+    ``clearance_m``. For "is anything within this distance?" questions."""
+    upto = getattr(clearance, "clearance_upto_m", None)
+    d = upto(points_w, upto_m) if upto is not None else clearance.clearance_m(points_w)
+    return np.asarray(d, dtype=float)
 
 
 @dataclass(frozen=True)

@@ -124,6 +124,11 @@ class SimConfig:
             object.__setattr__(self, "clearance_margin_m", margin)
 
 
+    def collision_radius_for(self, aircraft: Aircraft) -> float:
+        """The vehicle sphere's radius (m): ``collision_radius_m``, or half the aircraft's wing span."""
+        return self.collision_radius_m if self.collision_radius_m is not None else 0.5 * aircraft.span_m
+
+
 # The nested configs of a SimConfig, by field name: a mapping given for one of them builds that class.
 _SIM_PARTS = {"guidance": GuidanceConfig, "avoidance": AvoidanceConfig, "planner": PlannerConfig,
               "wind": WindConfig}
@@ -315,7 +320,7 @@ def simulate(
         route, config=config.guidance, max_bank_rad=max_bank, acceptance_radius_m=mission.acceptance_radius_m,
         start_xy_m=(x0, y0),
     )
-    r_collision = config.collision_radius_m if config.collision_radius_m is not None else 0.5 * aircraft.span_m
+    r_collision = config.collision_radius_for(aircraft)
     turn_radius = airspeed**2 / (G0_MPS2 * math.tan(max_bank))
     if config.map_bounds_m is not None:
         map_bounds = config.map_bounds_m
@@ -335,8 +340,7 @@ def simulate(
                                                collision_radius_m=r_collision, margin_m=avoid_cfg.margin_m,
                                                hysteresis_m=avoid_cfg.hysteresis_m,
                                                pursuit_gain=config.guidance.heading_kp,
-                                               map_reach_m=_map_reach_m(range_sensors, airspeed, config,))
-    plans_ahead = isinstance(avoidance, RecedingHorizonPlanner)
+                                               map_reach_m=_map_reach_m(range_sensors, airspeed, config))
     max_duration = config.max_duration_s or mission.max_duration_s or (
         3.0 * mission.route_length_m() / airspeed + 120.0)
 
@@ -443,15 +447,10 @@ def simulate(
         bank = bank_g
         if avoidance is not None:
             if step % avoid_every == 0:
-                if plans_ahead:
-                    avoid_bank, overriding = avoidance.decide(
-                        x, y, psi, v_air, bank_g, guidance.target_m, mission.acceptance_radius_m,
-                        next_target_xy_m=guidance.next_target_m,
-                    )
-                else:
-                    avoid_bank, overriding = avoidance.decide(
-                        x, y, psi, v_air, bank_g, guidance.target_m, mission.acceptance_radius_m
-                    )
+                avoid_bank, overriding = avoidance.decide(
+                    x, y, psi, v_air, bank_g, guidance.target_m, mission.acceptance_radius_m,
+                    next_target_xy_m=guidance.next_target_m,
+                )
             if overriding:
                 bank = avoid_bank
         cmd_bank, cmd_gamma = bank, gamma_c

@@ -603,6 +603,31 @@ def _feasibility_key(config: FlyConfig, mission, kwargs) -> str | None:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def _feasibility(config: FlyConfig, scene):
+    """The feasibility reference's answer for this flight's forest, mission and aircraft (cached, see
+    :data:`_FEASIBILITY_CACHE`). It keeps the clearance the planner keeps from its map: the collision
+    radius, the avoidance margin, and half a map cell's diagonal (an occupied cell's centre may lie
+    that far from its surface)."""
+    from flightsim.feasibility import FeasibilityConfig, check_feasibility
+    from flightsim.simulate import check_mission_airspeed
+
+    aircraft, mission, sim_cfg = config.aircraft_config, config.mission_config, config.sim_config
+    kwargs = dict(
+        airspeed_mps=check_mission_airspeed(aircraft, mission, config.total_mass_kg, sim_cfg.site_altitude_m),
+        max_bank_rad=aircraft.max_bank_rad, collision_radius_m=sim_cfg.collision_radius_for(aircraft),
+        config=FeasibilityConfig(margin_m=sim_cfg.avoidance.margin_m + sim_cfg.map_resolution_m * math.sqrt(0.5)),
+    )
+    key = _feasibility_key(config, mission, kwargs)
+    reference = _FEASIBILITY_CACHE.get(key) if key is not None else None
+    if reference is None:
+        reference = check_feasibility(scene, mission, **kwargs)
+        if key is not None:
+            _FEASIBILITY_CACHE[key] = reference
+            while len(_FEASIBILITY_CACHE) > _FEASIBILITY_CACHE_SIZE:
+                _FEASIBILITY_CACHE.pop(next(iter(_FEASIBILITY_CACHE)))
+    return reference
+
+
 def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
     from flightsim.oracle import OracleConfig, OracleSensor
     from flightsim.protocols import SensorLoad
@@ -629,27 +654,8 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
     prepare_s = time.perf_counter() - t0
     reference = None
     if config.feasibility:
-        from flightsim.feasibility import FeasibilityConfig, check_feasibility
-        from flightsim.simulate import check_mission_airspeed
-
         t1 = time.perf_counter()
-        sim_cfg = config.sim_config
-        r_col = sim_cfg.collision_radius_m if sim_cfg.collision_radius_m is not None else 0.5 * aircraft.span_m
-        kwargs = dict(
-            airspeed_mps=check_mission_airspeed(aircraft, mission, config.total_mass_kg, sim_cfg.site_altitude_m),
-            max_bank_rad=aircraft.max_bank_rad, collision_radius_m=r_col,
-            # The clearance the planner keeps from its map: the margin plus half a map cell's diagonal
-            # (an occupied cell's centre may lie that far from its surface) beyond the collision radius.
-            config=FeasibilityConfig(margin_m=sim_cfg.avoidance.margin_m + sim_cfg.map_resolution_m * math.sqrt(0.5)),
-        )
-        key = _feasibility_key(config, mission, kwargs)
-        reference = _FEASIBILITY_CACHE.get(key) if key is not None else None
-        if reference is None:
-            reference = check_feasibility(scene, mission, **kwargs)
-            if key is not None:
-                _FEASIBILITY_CACHE[key] = reference
-                while len(_FEASIBILITY_CACHE) > _FEASIBILITY_CACHE_SIZE:
-                    _FEASIBILITY_CACHE.pop(next(iter(_FEASIBILITY_CACHE)))
+        reference = _feasibility(config, scene)
         feasibility_s = time.perf_counter() - t1
         t0 += feasibility_s
     result = simulate(

@@ -120,8 +120,8 @@ def test_the_distance_field_matches_brute_force_after_cells_appear_and_clear():
         planner._sync(0.0, 0.0, 60.0)
         occ = grid.occupied_centers()
         fy, fx = np.meshgrid(np.arange(100, 300, 3), np.arange(100, 300, 3), indexing="ij")
-        cx = grid.xmin_m + (fx + 0.5) * planner._field_res
-        cy = grid.ymin_m + (fy + 0.5) * planner._field_res
+        cx = grid.xmin_m + (fx + 0.5) * grid.resolution_m
+        cy = grid.ymin_m + (fy + 0.5) * grid.resolution_m
         d = np.min(np.hypot(cx[..., None] - occ[:, 0], cy[..., None] - occ[:, 1]), axis=-1)
         got = planner._field[0, fy, fx].astype(float)
         near = d <= planner._stamp_r
@@ -130,8 +130,8 @@ def test_the_distance_field_matches_brute_force_after_cells_appear_and_clear():
         # Lookups at arbitrary points give the exact distance to the nearest occupied cell centre.
         pts = rng.uniform(-45, 45, size=(3000, 2))
         exact = np.min(np.hypot(pts[:, None, 0] - occ[:, 0], pts[:, None, 1] - occ[:, 1]), axis=1)
-        looked = np.array([_lookup(planner._field, grid.xmin_m, grid.ymin_m, planner._field_res, x, y) for x, y in pts])
-        inside = exact <= planner._stamp_r - planner._field_res
+        looked = np.array([_lookup(planner._field, grid.xmin_m, grid.ymin_m, grid.resolution_m, x, y) for x, y in pts])
+        inside = exact <= planner._stamp_r - grid.resolution_m
         assert inside.sum() > 300 and np.allclose(looked[inside], exact[inside], atol=1e-9)
 
 
