@@ -1,15 +1,15 @@
 """Camera benchmark: frames per second with every output, and the frame's cost against raw Open3D casts.
 
 A 1,000-tree forest (forestgen, 0.01 trees/m^2, conifers and broadleaves, 4 m relief) is written to
-USD and loaded with :func:`scenes.load_scene`; a 640 x 480 RGB camera (sun at 35 deg) flies through
+USD and loaded with :func:`uasim.scenes.load_scene`; a 640 x 480 RGB camera (sun at 35 deg) flies through
 it at 3 m above the ground.
 
-- ``camera_frames_per_s``: frames / wall time of :func:`scenes.camera_io.write_camera_frames` (render
+- ``camera_frames_per_s``: frames / wall time of :func:`uasim.scenes.camera_io.write_camera_frames` (render
   plus every output file: RGB, depth PNG and NPY, normals, semantic, instance, COCO, JSON, TUM).
 - ``camera_vs_raw``: median over frames of (time of the raw Open3D calls the frame makes: its
   primary ``cast_rays`` and its shadow-ray ``test_occlusions`` calls, on exactly the arrays and the
   Open3D scene the frame used, recorded while it ran, then timed warm) / (time of
-  :func:`scenes.camera.render_frame`). Frames 0.33 m apart (10 m/s at the camera's 30 Hz); along
+  :func:`uasim.scenes.camera.render_frame`). Frames 0.33 m apart (10 m/s at the camera's 30 Hz); along
   this line the set of full-detail tiles changes about once every 7 m (14 times in 300 frames), so
   most frames reuse the prepared Open3D scene; of these twelve (twelve rather than six: a steadier
   median on a shared machine) one rebuilds it, and its ratio counts like the others'. Target >= 0.75.
@@ -37,7 +37,7 @@ SPEED_MPS, RATE_HZ = 10.0, 30.0
 
 
 def _forest(tmp: Path) -> Path:
-    import forestgen
+    from uasim import forestgen
 
     config = forestgen.ForestConfig(size_m=(316.0, 316.0), density_per_m2=0.01, species=("conifer", "broadleaf"),
                                     seed=1, terrain_relief_m=4.0)
@@ -96,7 +96,7 @@ class _Recorder:
 
 def _raw_seconds(calls) -> float:
     """Warm time of the recorded Open3D calls (each run once to warm, then timed)."""
-    from scenes._open3d import o3d
+    from uasim.scenes._open3d import o3d
 
     total = 0.0
     for kind, o3d_scene, rays in calls:
@@ -111,7 +111,7 @@ def _raw_seconds(calls) -> float:
 
 
 def _ratio(scene, config, poses) -> dict:
-    from scenes.camera import render_frame
+    from uasim.scenes.camera import render_frame
 
     render_frame(scene, config, poses[0], np.random.default_rng(0))  # warm caches (rays, textures, tiles)
     ratios, frame_s, raw_s, rebuild_s = [], [], [], []
@@ -140,9 +140,9 @@ def _ratio(scene, config, poses) -> dict:
 
 
 def run() -> list[dict]:
-    import scenes
-    from scenes.camera import CameraConfig
-    from scenes.camera_io import write_camera_frames
+    from uasim import scenes
+    from uasim.scenes.camera import CameraConfig
+    from uasim.scenes.camera_io import write_camera_frames
 
     config = CameraConfig(name="bench", width_px=WIDTH, height_px=HEIGHT, hfov_deg=75.0, mount_rpy_deg=(0.0, -5.0, 0.0),
                           sun_azimuth_deg=160.0, sun_elevation_deg=35.0, rate_hz=RATE_HZ)

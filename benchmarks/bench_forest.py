@@ -19,8 +19,8 @@ DENSITY_PER_M2 = 0.01  # the paper's densest realistic forest; 1M trees cover 10
 
 
 def _one(n: int, suffix: str) -> dict:
-    from forestgen.forest import ForestConfig, generate_forest
-    from forestgen.usd import write_usd
+    from uasim.forestgen.forest import ForestConfig, generate_forest
+    from uasim.forestgen.usd import write_usd
 
     side = math.sqrt(n / DENSITY_PER_M2)
     config = ForestConfig(size_m=(side, side), density_per_m2=DENSITY_PER_M2, seed=1)

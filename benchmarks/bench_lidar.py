@@ -32,8 +32,8 @@ HEIGHT_M = 3.0
 
 
 def _forest_scene(tmp: Path):
-    from forestgen import ForestConfig, generate_forest, write_usd
-    from scenes.loading import load_scene
+    from uasim.forestgen import ForestConfig, generate_forest, write_usd
+    from uasim.scenes.loading import load_scene
 
     side = math.sqrt(TREES / DENSITY_PER_M2)
     forest = generate_forest(ForestConfig(size_m=(side, side), density_per_m2=DENSITY_PER_M2, seed=1))
@@ -74,8 +74,8 @@ def _recorded_cast(scene, lidar, pose):
 
 
 def _time_lidar(scene, config, pose, repeats=REPEATS) -> dict:
-    from scenes._open3d import o3d
-    from scenes.lidar import Lidar
+    from uasim.scenes._open3d import o3d
+    from uasim.scenes.lidar import Lidar
 
     lidar = Lidar(config)
     lidar.scan(scene, pose, rng=np.random.default_rng(0))  # warm: pattern cache, tiles, Open3D scene
@@ -98,7 +98,7 @@ def _time_lidar(scene, config, pose, repeats=REPEATS) -> dict:
 
 
 def run() -> list[dict]:
-    from scenes.sensors import load_sensor
+    from uasim.scenes.sensors import load_sensor
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

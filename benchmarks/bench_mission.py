@@ -18,7 +18,7 @@ alone as ``mission_prepare_s``). Within it:
   prepare step, i.e. what the flight model (dynamics, guidance, mapping, avoidance, navigation-sensor
   logs) allows alone.
 
-``flightsim_realtime_factor`` flies the same route through an analytic forest (``flightsim.worlds``:
+``flightsim_realtime_factor`` flies the same route through an analytic forest (``uasim.flightsim.worlds``:
 vertical cylinders at the same density, the exact ray-circle 2-D LIDAR, no Open3D), which times the flight
 model with a cheap sensor, independently of the scene code.
 """
@@ -79,13 +79,13 @@ def _unpatch(cls, saved) -> None:
 def _fly_pipeline(sensors, sim=None):
     """One default mission through the real pipeline: (duration s, flight wall s, ray-casting s, sensing s,
     setup s, outcome, prepare s)."""
-    from scenes.lidar import LidarRangeSensor
-    from scenes.raycast import Scene
+    from uasim.scenes.lidar import LidarRangeSensor
+    from uasim.scenes.raycast import Scene
     from uasim.pipeline import FlyConfig, run_flight
 
-    from flightsim.avoidance import ArcAvoidance
-    from flightsim.oracle import OracleSensor
-    from flightsim.planner import RecedingHorizonPlanner
+    from uasim.flightsim.avoidance import ArcAvoidance
+    from uasim.flightsim.oracle import OracleSensor
+    from uasim.flightsim.planner import RecedingHorizonPlanner
 
     raycast, sensing, planning = _Timer(), _Timer(), _Timer()
     # One timer for the LIDAR model and the clearance queries: the casts inside sense() are nested in it.
@@ -115,9 +115,9 @@ def _feasibility_times(seeds=range(5)) -> list[tuple[float, str]]:
     import tempfile
     from pathlib import Path
 
-    from forestgen.forest import generate_forest
-    from forestgen.usd import write_usd
-    from scenes.loading import load_scene
+    from uasim.forestgen.forest import generate_forest
+    from uasim.forestgen.usd import write_usd
+    from uasim.scenes.loading import load_scene
     from uasim import pipeline
     from uasim.pipeline import FlyConfig
 
@@ -140,11 +140,11 @@ def _fly_analytic() -> tuple[float, float, str]:
     """The default route through an analytic forest with the 1-degree 2-D LIDAR; (duration s, wall s, outcome)."""
     import numpy as np
 
-    from flightsim.aircraft import load_aircraft
-    from flightsim.navsensors import load_nav_sensor
-    from flightsim.protocols import SensorLoad
-    from flightsim.simulate import simulate
-    from flightsim.worlds import AnalyticLidar2D, CylinderWorld
+    from uasim.flightsim.aircraft import load_aircraft
+    from uasim.flightsim.navsensors import load_nav_sensor
+    from uasim.flightsim.protocols import SensorLoad
+    from uasim.flightsim.simulate import simulate
+    from uasim.flightsim.worlds import AnalyticLidar2D, CylinderWorld
     from uasim.pipeline import default_fly_mission
 
     rng = np.random.default_rng(0)

@@ -39,8 +39,8 @@ def _pattern():
 
 
 def _forest(n: int, folder: Path) -> Path:
-    from forestgen.forest import ForestConfig, generate_forest
-    from forestgen.usd import write_usd
+    from uasim.forestgen.forest import ForestConfig, generate_forest
+    from uasim.forestgen.usd import write_usd
 
     side = math.sqrt(n / DENSITY_PER_M2)
     config = ForestConfig(size_m=(side, side), density_per_m2=DENSITY_PER_M2, process="poisson", seed=1)
@@ -51,7 +51,7 @@ def _scan_job(path: str) -> dict:
     """In a subprocess: load, scan repeatedly from the middle, report times and peak memory."""
     import numpy as np
 
-    from scenes.loading import load_scene
+    from uasim.scenes.loading import load_scene
 
     t0 = time.perf_counter()
     scene = load_scene(path)
@@ -80,8 +80,8 @@ def _scan_job(path: str) -> dict:
 def _cast_vs_raw(path: Path) -> list[dict]:
     import numpy as np
 
-    from scenes._open3d import o3d
-    from scenes.loading import load_scene
+    from uasim.scenes._open3d import o3d
+    from uasim.scenes.loading import load_scene
 
     scene = load_scene(path)
     d = _pattern()

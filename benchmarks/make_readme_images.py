@@ -23,8 +23,8 @@ YAW_DEG, PITCH_DEG = 30.0, 2.0
 
 def load_scene(tmp: Path):
     """The README forest, written to USD in ``tmp`` and loaded."""
-    import forestgen
-    import scenes
+    from uasim import forestgen
+    from uasim import scenes
 
     config = forestgen.ForestConfig(size_m=(316.0, 316.0), density_per_m2=0.01, species=("conifer", "broadleaf"),
                                     seed=3, terrain_relief_m=4.0)
@@ -48,8 +48,8 @@ def ground_z_m(scene, x_m: float, y_m: float) -> float:
 
 
 def render(scene, shading_mode: str):
-    """The README frame in this shading mode (a :class:`scenes.camera.Frame`)."""
-    from scenes.camera import CameraConfig, render_frame
+    """The README frame in this shading mode (a :class:`uasim.scenes.camera.Frame`)."""
+    from uasim.scenes.camera import CameraConfig, render_frame
     from uasim.frames import world_from_body
 
     config = CameraConfig(name="readme", width_px=640, height_px=480, hfov_deg=75.0, sun_azimuth_deg=160.0,

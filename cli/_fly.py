@@ -51,7 +51,7 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
     if quiet:
         run = run_flight(config)
     else:
-        from cli._progress import LazyProgress
+        from uasim.cli._progress import LazyProgress
 
         with LazyProgress(1000, "flying") as bar:
             run = run_flight(config, progress=bar.fraction)

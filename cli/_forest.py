@@ -31,8 +31,8 @@ def forest() -> None:
 def generate(output, size, density, process, species, seed, density_map, clearing_radius, terrain_relief,
              config_path, as_json) -> None:
     """Generate a forest and write it as a USD scene."""
-    from forestgen.forest import forest_config_from_file, generate_forest
-    from forestgen.usd import scene_info, write_usd
+    from uasim.forestgen.forest import forest_config_from_file, generate_forest
+    from uasim.forestgen.usd import scene_info, write_usd
 
     config = forest_config_from_file(
         config_path,

@@ -18,7 +18,7 @@ import click
 @click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, out_dir):
     """Render sensors in SCENE (USD, OBJ, PLY, GLB) at --pose, or along --trajectory at --rate."""
-    from scenes.render import load_trajectory_frames, parse_pose, render as render_scene
+    from uasim.scenes.render import load_trajectory_frames, parse_pose, render as render_scene
     from uasim.errors import InputError
 
     if (pose is None) == (trajectory is None):
@@ -33,7 +33,7 @@ def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, out_
         poses, times_s = parse_pose(pose)[None], [0.0]
     if len(poses) > 1:
         total = len(poses) * len(sensors)
-        from cli._progress import LazyProgress
+        from uasim.cli._progress import LazyProgress
 
         with LazyProgress(total, "rendering") as bar:
             written = render_scene(scene, poses=poses, times_s=times_s, sensors=list(sensors), out_dir=out_dir,

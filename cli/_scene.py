@@ -17,8 +17,8 @@ def scene() -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as a JSON object.")
 def info(scene_path, as_json) -> None:
     """Tree count per species, triangle count, bounds, density and generator parameters of SCENE."""
-    from cli._forest import format_info
-    from forestgen.usd import USD_SUFFIXES, scene_info
+    from uasim.cli._forest import format_info
+    from uasim.forestgen.usd import USD_SUFFIXES, scene_info
     from uasim.errors import InputError
 
     if not scene_path.lower().endswith(USD_SUFFIXES):

@@ -16,7 +16,7 @@ def list_(as_json):
     """List every sensor preset: type, key parameters, mass [kg] and power [W]."""
     import json
 
-    from scenes.sensors import all_presets, sensor_summary
+    from uasim.scenes.sensors import all_presets, sensor_summary
 
     rows = [sensor_summary(cfg) for cfg in all_presets()]
     if as_json:

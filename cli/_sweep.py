@@ -123,7 +123,7 @@ def replay(sweep_dir, run_id, output, quiet) -> None:
     if quiet:
         run_ = run_flight(config)
     else:
-        from cli._progress import LazyProgress
+        from uasim.cli._progress import LazyProgress
 
         with LazyProgress(1000, f"run {run_id}") as bar:
             run_ = run_flight(config, progress=bar.fraction)

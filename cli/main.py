@@ -44,12 +44,12 @@ class LazyGroup(click.Group):
 @click.group(
     cls=LazyGroup,
     lazy={
-        "forest": ("cli._forest:forest", "Generate forest scenes (USD)."),
-        "scene": ("cli._scene:scene", "Inspect scenes."),
-        "render": ("cli._render:render", "Render LIDAR scans and camera frames in a scene."),
-        "sensors": ("cli._sensors:sensors", "List sensor presets."),
-        "fly": ("cli._fly:fly", "Fly an aircraft with a sensor suite through a forest."),
-        "sweep": ("cli._sweep:sweep", "Monte Carlo sweeps over sensor suites, aircraft, missions and forests."),
+        "forest": ("uasim.cli._forest:forest", "Generate forest scenes (USD)."),
+        "scene": ("uasim.cli._scene:scene", "Inspect scenes."),
+        "render": ("uasim.cli._render:render", "Render LIDAR scans and camera frames in a scene."),
+        "sensors": ("uasim.cli._sensors:sensors", "List sensor presets."),
+        "fly": ("uasim.cli._fly:fly", "Fly an aircraft with a sensor suite through a forest."),
+        "sweep": ("uasim.cli._sweep:sweep", "Monte Carlo sweeps over sensor suites, aircraft, missions and forests."),
     },
 )
 @click.version_option(__version__, prog_name="uasim")

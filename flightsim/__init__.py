@@ -1,12 +1,12 @@
 """flightsim: fixed-wing point-mass flight with a power model, guidance, mapping and avoidance.
 
 Imports numpy and uasim only, never Open3D, USD or scenes: the world is seen through the two
-protocols in :mod:`flightsim.protocols` (a range sensor, a clearance query), which ``scenes``
-implements with ray casting and :mod:`flightsim.worlds` analytically. ENU world frame, SI units.
+protocols in :mod:`uasim.flightsim.protocols` (a range sensor, a clearance query), which ``uasim.scenes``
+implements with ray casting and :mod:`uasim.flightsim.worlds` analytically. ENU world frame, SI units.
 Names are imported from their modules on first use.
 
-``flightsim.simulate`` and ``flightsim.power`` are the functions, not the modules of the same name:
-import from those modules with ``from flightsim.simulate import SimConfig``.
+``uasim.flightsim.simulate`` and ``uasim.flightsim.power`` are the functions, not the modules of the same name:
+import from those modules with ``from uasim.flightsim.simulate import SimConfig``.
 """
 
 import sys
@@ -16,58 +16,58 @@ from uasim._lazy import lazy_exports
 
 _EXPORTS = {
     # protocols and loads
-    "RangeScan": "flightsim.protocols",
-    "RangeSensor": "flightsim.protocols",
-    "ClearanceQuery": "flightsim.protocols",
-    "SensorLoad": "flightsim.protocols",
+    "RangeScan": "uasim.flightsim.protocols",
+    "RangeSensor": "uasim.flightsim.protocols",
+    "ClearanceQuery": "uasim.flightsim.protocols",
+    "SensorLoad": "uasim.flightsim.protocols",
     # vehicle
-    "Aircraft": "flightsim.aircraft",
-    "load_aircraft": "flightsim.aircraft",
-    "list_aircraft": "flightsim.aircraft",
-    "aircraft_fields": "flightsim.aircraft",
-    "isa_density_kg_m3": "flightsim.atmosphere",
-    "isa_pressure_pa": "flightsim.atmosphere",
-    "isa_temperature_k": "flightsim.atmosphere",
-    "PowerBreakdown": "flightsim.power",
-    "power": "flightsim.power",
-    "STATE": "flightsim.dynamics",
-    "Controls": "flightsim.dynamics",
-    "PointMassModel": "flightsim.dynamics",
-    "rk4": "flightsim.integrators",
-    "euler": "flightsim.integrators",
-    "get_integrator": "flightsim.integrators",
-    "WindConfig": "flightsim.wind",
-    "Wind": "flightsim.wind",
-    "ImuConfig": "flightsim.navsensors",
-    "GnssConfig": "flightsim.navsensors",
-    "Imu": "flightsim.navsensors",
-    "Gnss": "flightsim.navsensors",
-    "load_nav_sensor": "flightsim.navsensors",
+    "Aircraft": "uasim.flightsim.aircraft",
+    "load_aircraft": "uasim.flightsim.aircraft",
+    "list_aircraft": "uasim.flightsim.aircraft",
+    "aircraft_fields": "uasim.flightsim.aircraft",
+    "isa_density_kg_m3": "uasim.flightsim.atmosphere",
+    "isa_pressure_pa": "uasim.flightsim.atmosphere",
+    "isa_temperature_k": "uasim.flightsim.atmosphere",
+    "PowerBreakdown": "uasim.flightsim.power",
+    "power": "uasim.flightsim.power",
+    "STATE": "uasim.flightsim.dynamics",
+    "Controls": "uasim.flightsim.dynamics",
+    "PointMassModel": "uasim.flightsim.dynamics",
+    "rk4": "uasim.flightsim.integrators",
+    "euler": "uasim.flightsim.integrators",
+    "get_integrator": "uasim.flightsim.integrators",
+    "WindConfig": "uasim.flightsim.wind",
+    "Wind": "uasim.flightsim.wind",
+    "ImuConfig": "uasim.flightsim.navsensors",
+    "GnssConfig": "uasim.flightsim.navsensors",
+    "Imu": "uasim.flightsim.navsensors",
+    "Gnss": "uasim.flightsim.navsensors",
+    "load_nav_sensor": "uasim.flightsim.navsensors",
     # missions, guidance, mapping, avoidance
-    "Mission": "flightsim.mission",
-    "SurveyConfig": "flightsim.mission",
-    "load_mission": "flightsim.mission",
-    "default_mission": "flightsim.mission",
-    "lawnmower": "flightsim.mission",
-    "list_missions": "flightsim.mission",
-    "GuidanceConfig": "flightsim.guidance",
-    "WaypointGuidance": "flightsim.guidance",
-    "PID": "flightsim.guidance",
-    "OccupancyGrid": "flightsim.mapping",
-    "tree_detection_stats": "flightsim.mapping",
-    "AvoidanceConfig": "flightsim.avoidance",
-    "ArcAvoidance": "flightsim.avoidance",
+    "Mission": "uasim.flightsim.mission",
+    "SurveyConfig": "uasim.flightsim.mission",
+    "load_mission": "uasim.flightsim.mission",
+    "default_mission": "uasim.flightsim.mission",
+    "lawnmower": "uasim.flightsim.mission",
+    "list_missions": "uasim.flightsim.mission",
+    "GuidanceConfig": "uasim.flightsim.guidance",
+    "WaypointGuidance": "uasim.flightsim.guidance",
+    "PID": "uasim.flightsim.guidance",
+    "OccupancyGrid": "uasim.flightsim.mapping",
+    "tree_detection_stats": "uasim.flightsim.mapping",
+    "AvoidanceConfig": "uasim.flightsim.avoidance",
+    "ArcAvoidance": "uasim.flightsim.avoidance",
     # the flight loop and its outputs
-    "SimConfig": "flightsim.simulate",
-    "FlightResult": "flightsim.simulate",
-    "OUTCOMES": "flightsim.simulate",
-    "simulate": "flightsim.simulate",
-    "write_trajectory_csv": "flightsim.trajectory",
-    "read_trajectory_csv": "flightsim.trajectory",
-    "TRAJECTORY_COLUMNS": "flightsim.trajectory",
+    "SimConfig": "uasim.flightsim.simulate",
+    "FlightResult": "uasim.flightsim.simulate",
+    "OUTCOMES": "uasim.flightsim.simulate",
+    "simulate": "uasim.flightsim.simulate",
+    "write_trajectory_csv": "uasim.flightsim.trajectory",
+    "read_trajectory_csv": "uasim.flightsim.trajectory",
+    "TRAJECTORY_COLUMNS": "uasim.flightsim.trajectory",
     # analytic worlds (no Open3D)
-    "CylinderWorld": "flightsim.worlds",
-    "AnalyticLidar2D": "flightsim.worlds",
+    "CylinderWorld": "uasim.flightsim.worlds",
+    "AnalyticLidar2D": "uasim.flightsim.worlds",
 }
 __all__ = sorted(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
@@ -79,7 +79,7 @@ _SHADOWED = frozenset(name for name, module in _EXPORTS.items() if module == f"{
 class _Package(types.ModuleType):
     """The package module: keeps the import system from binding ``simulate`` / ``power`` to submodules.
 
-    Loading ``flightsim.simulate`` makes the import system set the package attribute ``simulate`` to the
+    Loading ``uasim.flightsim.simulate`` makes the import system set the package attribute ``simulate`` to the
     submodule, which would hide the function of that name from ``from flightsim import simulate``.
     """
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
 
-from flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.atmosphere import G0_MPS2
 from uasim.config import check_positive, check_range, from_mapping, load_toml
 from uasim.errors import InputError
 
@@ -141,7 +141,7 @@ class Aircraft:
 
 # -- files ------------------------------------------------------------------------------------------
 def _shipped_dir():
-    return resources.files("flightsim") / "data" / "aircraft"
+    return resources.files("uasim.flightsim") / "data" / "aircraft"
 
 
 def list_aircraft() -> list[str]:

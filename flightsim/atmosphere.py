@@ -96,7 +96,7 @@ def density_scalar_kg_m3(altitude_m: float) -> float:
 
 def density_formula_kg_m3(h: float) -> float:
     """The ISA density (kg/m^3) at altitude ``h`` (m) in ``math`` only, without the range check: the one
-    formula :func:`density_scalar_kg_m3` and the compiled step of :mod:`flightsim.dynamics` share."""
+    formula :func:`density_scalar_kg_m3` and the compiled step of :mod:`uasim.flightsim.dynamics` share."""
     if h <= TROPOPAUSE_M:
         t = T0_K - LAPSE_K_M * h
         return P0_PA * (t / T0_K) ** _EXPONENT / (R_AIR_J_KG_K * t)

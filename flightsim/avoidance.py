@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from flightsim.atmosphere import G0_MPS2
-from flightsim.mapping import OccupancyGrid
+from uasim.flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.mapping import OccupancyGrid
 from uasim._numba import numba
 from uasim.config import check_choice, check_positive, check_range
 from uasim.errors import InputError
@@ -43,7 +43,7 @@ AVOIDANCE_METHODS = ("receding-horizon", "arc-fan")
 class AvoidanceConfig:
     """Settings of the avoidance (SI units).
 
-    ``method``: ``"receding-horizon"`` (:mod:`flightsim.planner`, settings in ``SimConfig.planner``)
+    ``method``: ``"receding-horizon"`` (:mod:`uasim.flightsim.planner`, settings in ``SimConfig.planner``)
     or ``"arc-fan"`` (this module's one-step arc choice, the simple option kept for comparison).
     ``margin_m``, ``hysteresis_m`` and ``rate_hz`` apply to both; the rest to the arc fan:
 
@@ -108,7 +108,7 @@ def predict_arcs(
 
 
 class ArcAvoidance:
-    """Arc-selection avoidance on an :class:`~flightsim.mapping.OccupancyGrid` (see the module doc).
+    """Arc-selection avoidance on an :class:`~uasim.flightsim.mapping.OccupancyGrid` (see the module doc).
 
     ``decide(...)`` returns the bank command to fly and whether it overrides the guidance;
     ``maneuvers`` counts the overrides that began after a stretch without one.

@@ -16,7 +16,7 @@ Equations, with ground velocity = air velocity + wind w (ENU, m/s):
     y'   = v sin(psi) cos(gamma) + w_y        (3)
     z'   = v sin(gamma)          + w_z        (4)
     psi' = g tan(phi) / v                     (5)
-    E'   = -P(m, rho(z), v, phi, gamma)       (6), P from eqs. 7-11 (:mod:`flightsim.power`)
+    E'   = -P(m, rho(z), v, phi, gamma)       (6), P from eqs. 7-11 (:mod:`uasim.flightsim.power`)
 
 Lags. With ``bank_lag_s = 0`` (the paper) the bank follows the command instantly: the model uses
 ``controls.bank_rad`` wherever phi appears, and phi' = 0, so the phi entry of the state is only a record
@@ -27,7 +27,7 @@ flight-path angle is always the commanded one.
 
 Speed: :meth:`PointMassModel.derivatives` runs on Python floats (``math``) and allocates only the array
 it returns. :meth:`PointMassModel.derivatives_scalar` is the same arithmetic on a sequence of floats and
-the three commands, returning a tuple, for the tuple integrators of :mod:`flightsim.integrators`. The
+the three commands, returning a tuple, for the tuple integrators of :mod:`uasim.flightsim.integrators`. The
 simulation loop steps with :meth:`PointMassModel.step_scalar`: one compiled call (numba) per step that
 repeats exactly what those integrators do with ``derivatives_scalar`` (same operations, same order, the
 C library's sin, cos, tan, exp and pow as Python's ``math`` uses), so the same numbers bit for bit.
@@ -40,16 +40,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightsim.aircraft import Aircraft
-from flightsim.atmosphere import (
+from uasim.flightsim.aircraft import Aircraft
+from uasim.flightsim.atmosphere import (
     ALTITUDE_MAX_M,
     ALTITUDE_MIN_M,
     G0_MPS2,
     density_formula_kg_m3,
     density_scalar_kg_m3,
 )
-from flightsim.integrators import get_scalar_integrator
-from flightsim.power import PowerBreakdown, power_scalar, power_scalar_kernel
+from uasim.flightsim.integrators import get_scalar_integrator
+from uasim.flightsim.power import PowerBreakdown, power_scalar, power_scalar_kernel
 from uasim._numba import numba
 from uasim.config import check_finite, check_positive, check_range
 from uasim.errors import InputError
@@ -271,7 +271,7 @@ _density_formula_kernel = numba.njit(cache=True, nogil=True, error_model="numpy"
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _density_kernel(h):  # pragma: no cover - compiled
-    """flightsim.atmosphere.density_scalar_kg_m3, NaN outside its valid range (where it raises)."""
+    """uasim.flightsim.atmosphere.density_scalar_kg_m3, NaN outside its valid range (where it raises)."""
     if not (ALTITUDE_MIN_M <= h <= ALTITUDE_MAX_M):
         return np.nan
     return _density_formula_kernel(h)

@@ -54,9 +54,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightsim.atmosphere import G0_MPS2
-from flightsim.mission import Mission
-from flightsim.protocols import ClearanceQuery, clearance_within
+from uasim.flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.mission import Mission
+from uasim.flightsim.protocols import ClearanceQuery, clearance_within
 from uasim._numba import numba
 from uasim.config import check_positive, check_range
 from uasim.errors import InputError

@@ -25,7 +25,7 @@ from typing import Literal
 
 import numpy as np
 
-from flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.atmosphere import G0_MPS2
 from uasim.config import check_choice, check_positive, check_range
 from uasim.errors import InputError
 

@@ -27,7 +27,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from flightsim.protocols import RangeScan
+from uasim.flightsim.protocols import RangeScan
 from uasim._numba import numba
 from uasim.config import check_finite, check_positive
 from uasim.errors import InputError

@@ -35,7 +35,7 @@ from typing import Literal
 
 import numpy as np
 
-from flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.atmosphere import G0_MPS2
 from uasim.config import check_finite, check_positive, from_mapping, load_toml
 from uasim.errors import InputError
 from uasim.frames import rotation_from_ypr
@@ -165,7 +165,7 @@ def _check_name(name: object) -> None:
 
 # -- presets ----------------------------------------------------------------------------------------
 def _preset_dir():
-    return resources.files("flightsim") / "data" / "sensors"
+    return resources.files("uasim.flightsim") / "data" / "sensors"
 
 
 def _preset_names() -> list[str]:
@@ -178,7 +178,7 @@ def _from_file(path: Path, source: str) -> NavSensorConfig:
     if kind is None:
         raise InputError(f"missing key 'type' in {source}; set type to one of: {', '.join(NAV_SENSOR_TYPES)}")
     if kind == "oracle":
-        from flightsim.oracle import OracleConfig
+        from uasim.flightsim.oracle import OracleConfig
 
         data.setdefault("name", path.stem)
         return from_mapping(OracleConfig, data, source=source)

@@ -9,7 +9,7 @@ direction, every height in the band). Flying the planner with it separates the p
 from the sensor's: what still fails with the oracle is the planner's (or the forest's) doing.
 
 The geometry comes only from the world's clearance query (``ClearanceQuery.clearance_m``: distance to
-the nearest surface, which ``scenes.Scene`` answers for any loaded USD scene, Blender-authored ones
+the nearest surface, which ``uasim.scenes.Scene`` answers for any loaded USD scene, Blender-authored ones
 included), never from a tree table. The search is an octree descent: a box whose centre is farther
 from every surface than the box's half diagonal holds no surface and is free; other boxes are split
 in two along each side longer than the target size (a map cell across, ``vertical_step_m`` high)
@@ -31,8 +31,8 @@ from typing import Literal
 
 import numpy as np
 
-from flightsim.mapping import OccupancyGrid
-from flightsim.protocols import ClearanceQuery, clearance_within
+from uasim.flightsim.mapping import OccupancyGrid
+from uasim.flightsim.protocols import ClearanceQuery, clearance_within
 from uasim.config import check_positive, check_range
 from uasim.errors import InputError
 
@@ -80,7 +80,7 @@ class OracleConfig:
 
 class OracleSensor:
     """The oracle of :class:`OracleConfig` over a world's ``clearance`` (a
-    :class:`~flightsim.protocols.ClearanceQuery`); see the module doc.
+    :class:`~uasim.flightsim.protocols.ClearanceQuery`); see the module doc.
 
     ``observe(grid, world_from_body, t_s, rng)`` resolves the cells of ``grid`` newly within range
     (``rng`` is unused: the oracle is exact) and returns how many it marked occupied. Counters:

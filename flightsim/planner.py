@@ -7,7 +7,7 @@ planner searches sequences of motion primitives and accepts only plans that end 
 still escape:
 
 - A **primitive** holds one bank angle for ``primitive_s`` seconds in level flight (the closed form of
-  eqs. 2-5 with gamma = 0, as :func:`flightsim.avoidance.predict_arcs`): ``n_banks`` banks evenly
+  eqs. 2-5 with gamma = 0, as :func:`uasim.flightsim.avoidance.predict_arcs`): ``n_banks`` banks evenly
   spaced over [-phi_max, +phi_max], so the tightest turn has radius v^2 / (g tan phi_max). A plan is
   ``depth`` primitives (7^3 = 343 sequences by default), searched breadth first with pruning: a
   primitive that is blocked blocks every plan through it.
@@ -44,8 +44,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightsim.atmosphere import G0_MPS2
-from flightsim.mapping import _BLOCK, OccupancyGrid
+from uasim.flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.mapping import _BLOCK, OccupancyGrid
 from uasim._numba import numba
 from uasim.config import check_positive, check_range
 from uasim.errors import InputError
@@ -111,13 +111,13 @@ def primitive_path(x_m: float, y_m: float, psi_rad: float, v_mps: float, bank_ra
 
 
 class RecedingHorizonPlanner:
-    """The receding-horizon planner on an :class:`~flightsim.mapping.OccupancyGrid` (module doc).
+    """The receding-horizon planner on an :class:`~uasim.flightsim.mapping.OccupancyGrid` (module doc).
 
     ``map_reach_m`` (m): how far from the vehicle the map can have changed since the previous decision
     (the sensors' reach plus the distance flown between decisions); ``None`` re-examines the whole
     planning reach each time. ``pursuit_gain``: the guidance's bank per radian of heading error.
 
-    ``decide(...)`` has the signature of :meth:`flightsim.avoidance.ArcAvoidance.decide`: the bank
+    ``decide(...)`` has the signature of :meth:`uasim.flightsim.avoidance.ArcAvoidance.decide`: the bank
     (rad) to fly now and whether it overrides the guidance. ``maneuvers`` counts the overrides that
     began after a stretch without one; ``plan`` holds the banks of the last plan flown (NaN for a
     primitive that follows the guidance's pursuit law).

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.atmosphere import G0_MPS2
 from uasim._numba import numba
 from uasim.config import check_finite
 from uasim.errors import InputError

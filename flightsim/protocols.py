@@ -5,8 +5,8 @@ flightsim never imports open3d, pxr or scenes. A world is anything that answers
 - :class:`RangeSensor`: "what does this sensor see from this pose at this time?" (a :class:`RangeScan`),
 - :class:`ClearanceQuery`: "how far is each of these points from the nearest surface?".
 
-``scenes.LidarRangeSensor`` and ``scenes.Scene`` implement them with Open3D ray casting;
-:mod:`flightsim.worlds` implements them analytically for vertical cylinders (tests, no Open3D).
+``uasim.scenes.LidarRangeSensor`` and ``uasim.scenes.Scene`` implement them with Open3D ray casting;
+:mod:`uasim.flightsim.worlds` implements them analytically for vertical cylinders (tests, no Open3D).
 World frame: ENU (x east, y north, z up), metres.
 """
 
@@ -86,7 +86,7 @@ class ClearanceQuery(Protocol):
 def clearance_within(clearance: ClearanceQuery, points_w: np.ndarray, upto_m: float) -> np.ndarray:
     """(N,) float64 distances (m) from ``points_w`` (N, 3) to the nearest surface, exact below ``upto_m``
     and at least ``upto_m`` beyond it: the world's optional ``clearance_upto_m(points_w, upto_m)``
-    where it has one (``scenes.Scene`` loads only the geometry within ``upto_m``), else the exact
+    where it has one (``uasim.scenes.Scene`` loads only the geometry within ``upto_m``), else the exact
     ``clearance_m``. For "is anything within this distance?" questions."""
     upto = getattr(clearance, "clearance_upto_m", None)
     d = upto(points_w, upto_m) if upto is not None else clearance.clearance_m(points_w)

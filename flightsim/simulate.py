@@ -1,9 +1,9 @@
 """The flight loop: sense, map, guide, avoid, integrate, check collisions; a :class:`FlightResult` out.
 
-One run flies an :class:`~flightsim.aircraft.Aircraft` carrying a sensor suite through a mission:
+One run flies an :class:`~uasim.flightsim.aircraft.Aircraft` carrying a sensor suite through a mission:
 
 1. each range sensor scans at its ``rate_hz`` from the true pose (``uasim.frames.world_from_body``),
-   and its scan is folded into the vehicle's own :class:`~flightsim.mapping.OccupancyGrid`;
+   and its scan is folded into the vehicle's own :class:`~uasim.flightsim.mapping.OccupancyGrid`;
 2. the waypoint guidance (true state, the paper's setup) commands bank and flight-path angle;
 3. the arc avoidance may override the bank, looking only at the map;
 4. the point-mass model (eqs. 2-6) is integrated by the named fixed-step integrator;
@@ -24,18 +24,18 @@ from dataclasses import dataclass, field, fields, is_dataclass
 
 import numpy as np
 
-from flightsim.aircraft import Aircraft
-from flightsim.atmosphere import G0_MPS2, density_scalar_kg_m3
-from flightsim.avoidance import ArcAvoidance, AvoidanceConfig
-from flightsim.dynamics import PointMassModel
-from flightsim.guidance import GuidanceConfig, WaypointGuidance
-from flightsim.mapping import OccupancyGrid
-from flightsim.mission import Mission
-from flightsim.navsensors import Gnss, GnssConfig, Imu, ImuConfig, body_rates_and_specific_force
-from flightsim.planner import PlannerConfig, RecedingHorizonPlanner
-from flightsim.protocols import ClearanceQuery, RangeSensor
-from flightsim.trajectory import TRAJECTORY_COLUMNS
-from flightsim.wind import Wind, WindConfig
+from uasim.flightsim.aircraft import Aircraft
+from uasim.flightsim.atmosphere import G0_MPS2, density_scalar_kg_m3
+from uasim.flightsim.avoidance import ArcAvoidance, AvoidanceConfig
+from uasim.flightsim.dynamics import PointMassModel
+from uasim.flightsim.guidance import GuidanceConfig, WaypointGuidance
+from uasim.flightsim.mapping import OccupancyGrid
+from uasim.flightsim.mission import Mission
+from uasim.flightsim.navsensors import Gnss, GnssConfig, Imu, ImuConfig, body_rates_and_specific_force
+from uasim.flightsim.planner import PlannerConfig, RecedingHorizonPlanner
+from uasim.flightsim.protocols import ClearanceQuery, RangeSensor
+from uasim.flightsim.trajectory import TRAJECTORY_COLUMNS
+from uasim.flightsim.wind import Wind, WindConfig
 from uasim.config import check_choice, check_positive, check_range, from_mapping
 from uasim.errors import InputError
 from uasim.frames import world_from_body
@@ -265,11 +265,11 @@ def simulate(
 ) -> FlightResult:
     """Fly ``mission`` with ``aircraft`` and the given sensors; return a :class:`FlightResult`.
 
-    ``range_sensors`` are :class:`~flightsim.protocols.RangeSensor` s (they build the map; one with
+    ``range_sensors`` are :class:`~uasim.flightsim.protocols.RangeSensor` s (they build the map; one with
     an ``observe(grid, world_from_body, t_s, rng)`` method, such as
-    :class:`~flightsim.oracle.OracleSensor`, writes the map itself instead of returning scans);
+    :class:`~uasim.flightsim.oracle.OracleSensor`, writes the map itself instead of returning scans);
     ``loads`` anything with ``name``, ``mass_kg`` and ``power_w`` (cameras,
-    :class:`~flightsim.protocols.SensorLoad`); ``nav_sensors`` IMU / GNSS configs whose
+    :class:`~uasim.flightsim.protocols.SensorLoad`); ``nav_sensors`` IMU / GNSS configs whose
     measurements are logged. All count in the mass and the sensor power. ``clearance`` is the true
     geometry for collision checks (``None``: nothing to hit). ``rng`` drives the sensors (one child
     stream per range and navigation sensor, in that order) and, unless ``wind_rng`` is given, the

@@ -1,8 +1,8 @@
 """An analytic world: vertical cylinders (trees) on a flat ground, and a 2-D LIDAR for it.
 
 This makes flightsim usable and testable without Open3D or a USD scene. :class:`CylinderWorld`
-implements :class:`~flightsim.protocols.ClearanceQuery` and :class:`AnalyticLidar2D` implements
-:class:`~flightsim.protocols.RangeSensor`, both exactly (closed-form ray / cylinder intersections and
+implements :class:`~uasim.flightsim.protocols.ClearanceQuery` and :class:`AnalyticLidar2D` implements
+:class:`~uasim.flightsim.protocols.RangeSensor`, both exactly (closed-form ray / cylinder intersections and
 point / cylinder distances). The LIDAR casts in a compiled kernel (numba) that gives the same ranges
 bit for bit as the vectorised numpy reference :meth:`AnalyticLidar2D.cast_reference`. World frame:
 ENU (x east, y north, z up), metres.
@@ -15,7 +15,7 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from flightsim.protocols import RangeScan
+from uasim.flightsim.protocols import RangeScan
 from uasim._numba import numba
 from uasim.config import check_finite, check_positive, check_range
 from uasim.errors import InputError

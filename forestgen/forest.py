@@ -51,7 +51,7 @@ class ForestConfig:
     terrain_resolution_m: float = 10.0
 
     def __post_init__(self) -> None:
-        from forestgen.species import get_species
+        from uasim.forestgen.species import get_species
 
         if len(self.size_m) != 2:
             raise InputError(f"size_m must be two numbers (width, depth), got {self.size_m!r}")
@@ -158,9 +158,9 @@ def generate_forest(config: ForestConfig) -> Forest:
     Random streams (positions, species, sizes, yaw, terrain) are spawned from ``SeedSequence(config.seed)``
     so changing, say, the species list does not move the trees.
     """
-    from forestgen.points import generate_positions, thin
-    from forestgen.species import get_species
-    from forestgen.terrain import make_terrain
+    from uasim.forestgen.points import generate_positions, thin
+    from uasim.forestgen.species import get_species
+    from uasim.forestgen.terrain import make_terrain
 
     rng_pos, rng_thin, rng_species, rng_size, rng_yaw, rng_terrain = (
         np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(6)

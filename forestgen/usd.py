@@ -113,13 +113,13 @@ def _light_rotation(azimuth_deg: float, elevation_deg: float):
 
 
 def write_usd(forest, path: str | os.PathLike) -> Path:
-    """Write ``forest`` (a :class:`forestgen.Forest`) to ``path`` (.usda text, .usdc or .usd binary).
+    """Write ``forest`` (a :class:`uasim.forestgen.Forest`) to ``path`` (.usda text, .usdc or .usd binary).
 
     The file is written to a temporary sibling and renamed, so a failure leaves nothing behind. The
     same forest gives a byte-identical file.
     """
     Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, Vt = _pxr()
-    from forestgen.species import get_species
+    from uasim.forestgen.species import get_species
 
     path = Path(path)
     _check_suffix(path)
@@ -252,7 +252,7 @@ def _array(attr, dtype, shape) -> np.ndarray:
 
 
 def _table_from_stage(stage):
-    from forestgen.forest import TreeTable
+    from uasim.forestgen.forest import TreeTable
 
     instancer = _forest_instancer(stage)
     if instancer is None:

@@ -26,7 +26,7 @@ from typing import Literal
 
 import numpy as np
 
-from scenes.sensors import check_sensor_name
+from uasim.scenes.sensors import check_sensor_name
 from uasim.config import check_choice, check_finite, check_positive, check_range
 from uasim.errors import InputError
 from uasim.frames import rotation_from_ypr
@@ -269,7 +269,7 @@ class CameraConfig:
 
     def sun_direction_w(self) -> np.ndarray:
         """Unit ENU vector toward the sun (from the two angles or from the time of day)."""
-        from scenes.shading import solar_direction_w, sun_direction_w
+        from uasim.scenes.shading import solar_direction_w, sun_direction_w
 
         if self.time_of_day_h is not None:
             return solar_direction_w(self.time_of_day_h, self.latitude_deg, self.day_of_year)
@@ -331,11 +331,11 @@ def optical_rays(config: CameraConfig) -> np.ndarray:
 @functools.lru_cache(maxsize=16)
 def _ray_tables(config: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(optical rays (N, 3) float32, cos to the axis (N,) float32, per-ray cast range (checked
-    float64 (N,), :class:`scenes.raycast.CheckedLengths`)).
+    float64 (N,), :class:`uasim.scenes.raycast.CheckedLengths`)).
 
     The rays in float32, as they are cast (Open3D takes float32): half the memory a frame reads to
-    rotate them into the world (:func:`scenes.raycast.unit_rays` still sums in float64)."""
-    from scenes.raycast import CheckedLengths  # not at import: it loads Open3D
+    rotate them into the world (:func:`uasim.scenes.raycast.unit_rays` still sums in float64)."""
+    from uasim.scenes.raycast import CheckedLengths  # not at import: it loads Open3D
 
     rays = optical_rays(config)
     cos_axis = np.ascontiguousarray(rays[:, 2])
@@ -393,7 +393,7 @@ def primary_rays(scene, config: CameraConfig, world_from_camera: np.ndarray) -> 
     :meth:`Scene.cast_unit_rays` with ``raw_frame=True``. A pose whose rotation is not orthonormal
     goes through :meth:`Scene.raw_rays`, which normalises the directions.
     """
-    from scenes.raycast import is_rotation, rotate_rows, unit_rays  # not at import: it loads Open3D
+    from uasim.scenes.raycast import is_rotation, rotate_rows, unit_rays  # not at import: it loads Open3D
 
     rot, origin_w = world_from_camera[:3, :3], world_from_camera[:3, 3]
     rays_c, _, _ = _ray_tables(config)
@@ -405,16 +405,16 @@ def primary_rays(scene, config: CameraConfig, world_from_camera: np.ndarray) -> 
 def _labels_and_depth(hits, cos_axis: np.ndarray, range_min_m: float, shadow=None):
     """Planar depth, ray range and valid mask of a frame, and its label fields, in one pass over the pixels.
 
-    Fills the fields :class:`~scenes.raycast.Hits` would compute from Open3D's answer when first read
+    Fills the fields :class:`~uasim.scenes.raycast.Hits` would compute from Open3D's answer when first read
     (``t_m``, ``hit``, ``normal_w``, ``instance_id``, ``class_id``), with the same values, so the frame
     and the shading read them without more passes (the shading takes materials and UVs through the
     triangle ids itself). None where ``hits`` does not come straight from a cast to a per-pixel
     range (then the caller computes the depth itself).
 
     ``shadow``: ``(scene, lighting, origin_w)`` of an RGB frame in full shading; the same pass then
-    builds its shadow segments, which :func:`scenes.shading.render_rgb` takes from ``hits``.
+    builds its shadow segments, which :func:`uasim.scenes.shading.render_rgb` takes from ``hits``.
     """
-    from scenes.raycast import _LAZY, _RawCast
+    from uasim.scenes.raycast import _LAZY, _RawCast
 
     raw = getattr(hits, "_raw", None)
     computed = [k for k in ("t_m", "hit", "normal_w", "instance_id", "class_id")
@@ -431,7 +431,7 @@ def _labels_and_depth(hits, cos_axis: np.ndarray, range_min_m: float, shadow=Non
     valid = np.empty(n, np.bool_)
     hit = np.empty(n, np.bool_)
     t_m = np.empty(n, np.float32)
-    from scenes import shading
+    from uasim.scenes import shading
 
     params = shading._segment_params(shadow[0], shadow[1]) if shadow is not None else None
     lanes = shading._segment_lanes()
@@ -476,7 +476,7 @@ def render_frame(scene, config: CameraConfig, world_from_body: np.ndarray, rng: 
     (:meth:`Scene.pin_geometry`). ``rng`` draws the depth noise (if enabled); everything else is
     deterministic.
     """
-    from scenes import shading
+    from uasim.scenes import shading
 
     if not isinstance(config, CameraConfig):
         raise InputError(f"config must be a CameraConfig, got {type(config).__name__}")

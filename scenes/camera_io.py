@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenes.camera import CameraConfig, Frame, render_frame
+from uasim.scenes.camera import CameraConfig, Frame, render_frame
 from uasim.errors import InputError
 
 __all__ = [

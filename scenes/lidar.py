@@ -1,4 +1,4 @@
-"""LIDAR simulation on top of :meth:`scenes.Scene.cast`: scan patterns, realism, labelled point clouds.
+"""LIDAR simulation on top of :meth:`uasim.scenes.Scene.cast`: scan patterns, realism, labelled point clouds.
 
 Frames. The LIDAR frame is FLU like the body (x forward, y left, z up). A beam at azimuth ``az``
 (counter-clockwise from +x, toward +y) and elevation ``el`` (up +) has the direction
@@ -48,7 +48,7 @@ The reported point lies on the nominal (central) beam direction at the measured 
 sensor reports it; with divergence off it is the exact hit point.
 
 Speed. A scan at a fixed pose builds its float32 rays and turns Open3D's answer into echoes, labels
-and intensities in numba kernels (``scenes.raycast.unit_rays``, ``_returns_kernel``, compiled once and
+and intensities in numba kernels (``uasim.scenes.raycast.unit_rays``, ``_returns_kernel``, compiled once and
 cached on disk), which reproduce the numpy reference path (``Lidar._returns_numpy``, used where no
 Open3D answer is at hand) bit for bit; sub-rays at equal range keep their sub-ray order (a stable
 sort) in both. :class:`LidarRangeSensor` without realism skips echo processing altogether.
@@ -65,8 +65,8 @@ from typing import Any, Literal
 from uasim._numba import numba
 import numpy as np
 
-from scenes.pointcloud_io import PointCloud
-from scenes.sensors import check_sensor_name
+from uasim.scenes.pointcloud_io import PointCloud
+from uasim.scenes.sensors import check_sensor_name
 from uasim.config import check_choice, check_finite, check_positive, check_range
 from uasim.errors import InputError
 from uasim.frames import rotation_from_ypr
@@ -300,7 +300,7 @@ class Lidar:
     """A LIDAR of a given :class:`LidarConfig`; caches its scan pattern.
 
     ``scan(scene, world_from_body, *, t0_s, rng)`` casts every beam (and sub-ray) of one scan in one
-    :meth:`Scene.cast` call and returns a :class:`~scenes.pointcloud_io.PointCloud`.
+    :meth:`Scene.cast` call and returns a :class:`~uasim.scenes.pointcloud_io.PointCloud`.
     """
 
     def __init__(self, config: LidarConfig):
@@ -408,7 +408,7 @@ class Lidar:
 
     def _run(self, scene, world_from_body: PoseLike, *, t0_s: float, rng: np.random.Generator,
              frame: str = "world", want_misses: bool = False) -> _ScanResult:
-        from scenes.raycast import _RawCast, is_rotation, rotate_rows, unit_rays
+        from uasim.scenes.raycast import _RawCast, is_rotation, rotate_rows, unit_rays
 
         cfg = self.config
         check_choice("frame", frame, ("world", "sensor"))
@@ -706,7 +706,7 @@ def _ranks(beam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
 
 
 class LidarRangeSensor:
-    """A LIDAR in a scene as a :class:`flightsim.protocols.RangeSensor` (duck-typed).
+    """A LIDAR in a scene as a :class:`uasim.flightsim.protocols.RangeSensor` (duck-typed).
 
     ``sense(world_from_body, t_s, rng)`` returns a ``RangeScan`` with the sensor origin, the returned
     points (world frame) followed by the ``range_max_m`` points of pulses that returned nothing, and
@@ -730,7 +730,7 @@ class LidarRangeSensor:
         """``(origin_w, endpoints_w, hit)`` of :meth:`sense` for a LIDAR without realism at a fixed pose:
         cast, then the hit points on each beam and the range_max points of the others. The same
         arrays as the full scan gives; None when the pose is not a rotation (the full scan handles it)."""
-        from scenes.raycast import is_rotation, unit_rays
+        from uasim.scenes.raycast import is_rotation, unit_rays
 
         if not isinstance(rng, np.random.Generator):
             raise InputError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
@@ -748,7 +748,7 @@ class LidarRangeSensor:
         return org.copy(), endpoints, hit
 
     def sense(self, world_from_body: np.ndarray, t_s: float, rng: np.random.Generator):
-        from flightsim.protocols import RangeScan
+        from uasim.flightsim.protocols import RangeScan
 
         if self._exact and isinstance(world_from_body, np.ndarray):
             lean = self._sense_exact(world_from_body, t_s, rng)

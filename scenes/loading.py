@@ -1,4 +1,4 @@
-"""Load a scene file into a ray-castable :class:`~scenes.raycast.Scene` (world ENU, Z up, metres).
+"""Load a scene file into a ray-castable :class:`~uasim.scenes.raycast.Scene` (world ENU, Z up, metres).
 
 USD (.usd/.usda/.usdc/.usdz), from forestgen or any other tool:
 
@@ -13,12 +13,12 @@ USD (.usd/.usda/.usdc/.usdz), from forestgen or any other tool:
   ``metersPerUnit = 0.01`` (centimetres), as every USD tool reads it.
 - PointInstancers stay instanced: prototypes are read once (the ``lod`` variant set's ``full`` and
   ``low`` variants when present), instances as numpy arrays; ``invisibleIds`` and ``inactiveIds``
-  are skipped, velocities are not extrapolated. The Scene tiles them (see :mod:`scenes.raycast`).
+  are skipped, velocities are not extrapolated. The Scene tiles them (see :mod:`uasim.scenes.raycast`).
 - Semantic class: the ``class`` taxonomy of UsdSemantics.LabelsAPI on the prim or its nearest
   ancestor, else the prim name lower-cased without a numeric suffix (``Cube_001`` -> ``cube``).
 - Material: the bound UsdPreviewSurface ``diffuseColor`` (or a connected texture's ``fallback``) as
   albedo and the material's ``uasim:lidarReflectance`` as reflectance; the class default
-  (:data:`scenes.materials.DEFAULT_MATERIALS`) for whatever is missing.
+  (:data:`uasim.scenes.materials.DEFAULT_MATERIALS`) for whatever is missing.
 - Instance ids: an instancer's ``ids`` (a forest's tree ids); every other geometry prim gets a
   stable id after the largest instancer id, in traversal order (names in ``Scene.instance_names``).
 
@@ -34,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from scenes.materials import Material, default_material
-from scenes.raycast import InstancedMeshes, PackedMeshes, Scene
+from uasim.scenes.materials import Material, default_material
+from uasim.scenes.raycast import InstancedMeshes, PackedMeshes, Scene
 from uasim.config import check_positive
 from uasim.errors import InputError
 
@@ -174,8 +174,8 @@ def _load_usd(path: Path, time_code, kwargs) -> Scene:
 
 
 def _tree_table(path: Path, reader):
-    """forestgen's tree table of the file (forestgen.read_tree_table, the file alone)."""
-    from forestgen.usd import read_tree_table
+    """uasim.forestgen's tree table of the file (forestgen.read_tree_table, the file alone)."""
+    from uasim.forestgen.usd import read_tree_table
 
     try:
         return read_tree_table(path)

@@ -94,7 +94,7 @@ class PointCloud:
     """Columns of one LIDAR scan, N points.
 
     xyz: (N, 3) float64 metres, in ``frame`` ("world": ENU world; "sensor": the LIDAR's FLU frame at
-    each point's firing time). intensity: (N,) float32, 0..1 (see :mod:`scenes.lidar`). ring: (N,)
+    each point's firing time). intensity: (N,) float32, 0..1 (see :mod:`uasim.scenes.lidar`). ring: (N,)
     uint16 channel index. t_s: (N,) float64 seconds from the scan start ``t0_s``. return_number:
     (N,) uint8, 1 = nearest echo of its pulse; num_returns: (N,) uint8, echoes the pulse produced.
     instance_id: (N,) int64 object id; class_id: (N,) int32 index into ``class_names``.

@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scenes._open3d import o3d
-from scenes.materials import Material, default_material
+from uasim.scenes._open3d import o3d
+from uasim.scenes.materials import Material, default_material
 from uasim._numba import numba
 from uasim.errors import InputError
 
@@ -1096,7 +1096,7 @@ def _rays_kernel(dirs, rot, origin, out):  # pragma: no cover - compiled
 class Scene:
     """Labelled triangles ready for batched ray casting (world ENU, metres).
 
-    Build one with :meth:`from_meshes` or :func:`scenes.load_scene`. Attributes: ``class_names``
+    Build one with :meth:`from_meshes` or :func:`uasim.scenes.load_scene`. Attributes: ``class_names``
     (class_id -> name), ``materials`` (material_id -> Material), ``bounds_m`` (xmin, ymin, zmin, xmax,
     ymax, zmax) of all geometry, ``tree_table`` (a forestgen TreeTable for a forestgen file, else
     None), ``instance_names`` (instance id -> prim path or ``"tree 17"``), ``nthreads`` (Open3D

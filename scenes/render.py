@@ -6,7 +6,7 @@
   ``DIR/<sensor name>/000000.<ext>``, ``000001.<ext>``, ... Each scan of a trajectory is taken while
   moving: the pose at every firing time is interpolated between the frame poses (:class:`PoseTrack`),
   so motion distortion is simulated.
-- camera / depth_camera: :func:`scenes.camera_io.write_camera_frames` writes ``DIR/<sensor name>/``.
+- camera / depth_camera: :func:`uasim.scenes.camera_io.write_camera_frames` writes ``DIR/<sensor name>/``.
 
 Randomness: one ``SeedSequence(seed)`` spawns a child per sensor (by position in ``sensors``), and a
 LIDAR's child spawns one per frame, so every file is reproducible from the seed alone, independent
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from scenes.pointcloud_io import FORMATS, write_point_cloud
+from uasim.scenes.pointcloud_io import FORMATS, write_point_cloud
 from uasim.config import check_choice, check_positive
 from uasim.errors import InputError
 from uasim.fileio import atomic_dir
@@ -90,7 +90,7 @@ def trajectory_frames(trajectory: Mapping[str, Any], rate_hz: float) -> tuple[np
     """Frame times and poses at ``rate_hz`` along a flown trajectory, by interpolation between rows.
 
     ``trajectory``: columns ``t_s, x_m, y_m, z_m, psi_rad`` and optionally ``phi_rad`` (bank) and
-    ``gamma_rad`` (flight-path angle, used as pitch), as :func:`flightsim.trajectory.read_trajectory_csv`
+    ``gamma_rad`` (flight-path angle, used as pitch), as :func:`uasim.flightsim.trajectory.read_trajectory_csv`
     returns them. Frames are at ``t_s[0] + k / rate_hz`` up to the last row. Returns ``(times_s (T,),
     poses (T, 4, 4))``.
     """
@@ -124,7 +124,7 @@ def trajectory_frames(trajectory: Mapping[str, Any], rate_hz: float) -> tuple[np
 
 def load_trajectory_frames(path: str | os.PathLike, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     """Read a flight trajectory CSV (flightsim's ``trajectory.csv``) and sample it with :func:`trajectory_frames`."""
-    from flightsim.trajectory import read_trajectory_csv
+    from uasim.flightsim.trajectory import read_trajectory_csv
 
     return trajectory_frames(read_trajectory_csv(path), rate_hz)
 
@@ -141,7 +141,7 @@ def _check_formats(formats) -> tuple[str, ...]:
 
 
 def _check_sensors(sensors) -> list:
-    from scenes.sensors import load_sensor
+    from uasim.scenes.sensors import load_sensor
 
     configs = [load_sensor(s) if isinstance(s, (str, os.PathLike)) else s for s in sensors]
     if not configs:
@@ -172,12 +172,12 @@ def render(
 ) -> dict[str, list[Path]]:
     """Render every sensor at ``poses`` (T, 4, 4) world_from_body and ``times_s`` (T,) seconds.
 
-    ``sensors``: configs (or names / paths for :func:`scenes.load_sensor`). ``formats``: point-cloud
+    ``sensors``: configs (or names / paths for :func:`uasim.scenes.load_sensor`). ``formats``: point-cloud
     formats of LIDAR output ("ply", "kitti", "las"). ``frame``: LIDAR points in "world" or "sensor"
     coordinates. ``progress(n)`` is called with the number of frames just finished. Returns
     ``{sensor name: [written paths]}`` (a camera's entry is its folder).
     """
-    from scenes.lidar import Lidar
+    from uasim.scenes.lidar import Lidar
 
     poses = np.asarray(poses, float)
     if poses.shape == (4, 4):
@@ -197,7 +197,7 @@ def render(
         raise InputError(f"--seed must be an integer >= 0, got {seed!r}")
     configs = _check_sensors(sensors)
 
-    from scenes.loading import load_scene
+    from uasim.scenes.loading import load_scene
 
     scene = load_scene(scene_path)
     children = np.random.SeedSequence(int(seed)).spawn(len(configs))
@@ -224,7 +224,7 @@ def render(
                         progress(1)
                 written[cfg.name] = paths
             else:
-                from scenes.camera_io import write_camera_frames
+                from uasim.scenes.camera_io import write_camera_frames
 
                 write_camera_frames(scene, cfg, poses, times_s, tmp / cfg.name, np.random.default_rng(child), progress)
                 written[cfg.name] = [out_dir / cfg.name]

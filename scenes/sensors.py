@@ -1,7 +1,7 @@
 """The sensor registry: sensor files (TOML) and presets into frozen config dataclasses.
 
 A sensor file names its ``type`` (``"lidar"``, ``"camera"``, ``"depth_camera"``; ``"imu"`` and
-``"gnss"`` belong to :mod:`flightsim.navsensors`), optionally a ``preset = "<name>"`` whose fields it
+``"gnss"`` belong to :mod:`uasim.flightsim.navsensors`), optionally a ``preset = "<name>"`` whose fields it
 overrides, and any config field by name. ``name`` defaults to the file stem (so a preset is named after
 its file). Presets are the files in ``scenes/data/sensors/``.
 
@@ -40,9 +40,9 @@ __all__ = [
 ]
 
 SENSOR_TYPES: dict[str, str] = {
-    "lidar": "scenes.lidar:LidarConfig",
-    "camera": "scenes.camera:CameraConfig",
-    "depth_camera": "scenes.camera:CameraConfig",
+    "lidar": "uasim.scenes.lidar:LidarConfig",
+    "camera": "uasim.scenes.camera:CameraConfig",
+    "depth_camera": "uasim.scenes.camera:CameraConfig",
 }
 NAV_TYPES = ("imu", "gnss", "oracle")  # loaded by flightsim.navsensors
 PRESET_DIR = Path(__file__).resolve().parent / "data" / "sensors"
@@ -74,9 +74,9 @@ def preset_names() -> list[str]:
 
 
 def _nav_module():
-    """``flightsim.navsensors`` or None while it is not installed (it is optional to scenes)."""
+    """``uasim.flightsim.navsensors`` or None while it is not installed (it is optional to scenes)."""
     try:
-        return importlib.import_module("flightsim.navsensors")
+        return importlib.import_module("uasim.flightsim.navsensors")
     except ImportError:
         return None
 

@@ -120,7 +120,7 @@ class Lighting:
 
 
 def lighting_from_config(config) -> Lighting:
-    """The :class:`Lighting` of a :class:`scenes.camera.CameraConfig`."""
+    """The :class:`Lighting` of a :class:`uasim.scenes.camera.CameraConfig`."""
     return Lighting(
         sun_direction_w=tuple(config.sun_direction_w()),
         haze_visibility_m=config.haze_visibility_m,
@@ -802,7 +802,7 @@ def render_rgb(scene, hits, hit: np.ndarray, dirs_w: np.ndarray, t_m: np.ndarray
                origin_w: np.ndarray | None = None, kernels: bool = True) -> np.ndarray:
     """sRGB uint8 colours (N, 3) of N camera rays.
 
-    ``hits``: :class:`~scenes.raycast.Hits` of the rays; ``hit`` (N,) which rays see a surface (within
+    ``hits``: :class:`~uasim.scenes.raycast.Hits` of the rays; ``hit`` (N,) which rays see a surface (within
     the camera's range); ``dirs_w`` (N, 3) unit ray directions, world; ``t_m`` (N,) ray lengths to the
     hits, metres; ``origin_w`` (3,): the rays' shared origin when they have one (hit points are then
     formed per column, as :attr:`Hits.point_w` forms them). In full mode one occlusion cast
@@ -937,7 +937,7 @@ def _render_rgb_numpy(scene, hits, idx, miss, n, materials, mat_table, material_
 #
 # The full-mode shading of :func:`render_rgb` as kernels that read Open3D's answer and the cached
 # tables directly. The shadow segments of the sun-facing hit pixels come from ``_k_labels``, which
-# :mod:`scenes.camera` runs for a frame's depth, normals and ids and which writes them per lane in
+# :mod:`uasim.scenes.camera` runs for a frame's depth, normals and ids and which writes them per lane in
 # the same pass, or else from ``_k_segments`` (in pixel order); after the occlusion casts (one per
 # lane), ``_k_shade`` does per pixel the textured colour, then sun, sky and bounce light, haze, tone
 # map and sRGB (the sky for the misses), writing the uint8 image. In

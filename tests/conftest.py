@@ -17,7 +17,7 @@ class CliResult:
 @pytest.fixture
 def run_cli(capsys):
     """Run ``uasim ARGS...`` in-process; return exit code, stdout and stderr."""
-    from cli.main import main
+    from uasim.cli.main import main
 
     def _run(*args: str) -> CliResult:
         capsys.readouterr()

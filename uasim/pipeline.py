@@ -56,7 +56,7 @@ MAX_SEED = 2**63 - 1
 
 def default_fly_forest(seed: int = 0):
     """The default forest: 1 km x 1 km at the paper's 0.001 trees/m^2, conifers, a clearing at the start."""
-    from forestgen.forest import ForestConfig
+    from uasim.forestgen.forest import ForestConfig
 
     return ForestConfig(size_m=(1000.0, 1000.0), density_per_m2=0.001, species=("conifer",), seed=seed,
                         clearing_radius_m=25.0)
@@ -65,7 +65,7 @@ def default_fly_forest(seed: int = 0):
 def default_fly_mission():
     """The default mission (``flightsim/data/missions/default.toml``, the name ``"default"``): a 200 m
     square waypoint loop at 10 m, started from the origin heading south-east, and back (Fig. 4)."""
-    from flightsim.mission import load_mission
+    from uasim.flightsim.mission import load_mission
 
     return load_mission("default")
 
@@ -133,7 +133,7 @@ def _override(obj, overrides: Mapping[str, Any], *, source: str):
 def _mission_with(mission, overrides: Mapping[str, Any]):
     """The mission with ``overrides`` (any Mission field, or ``altitude_m``: the z of every waypoint and
     of the start) applied and validated."""
-    from flightsim.mission import Mission
+    from uasim.flightsim.mission import Mission
     from uasim.config import check_finite, from_mapping
 
     if not overrides:
@@ -162,11 +162,11 @@ class FlyConfig:
     """One flight, checked in full when built: every name resolved, every field validated.
 
     ``scene``: a USD (or OBJ/PLY/GLB) file to fly in; None generates ``forest`` (a
-    :class:`forestgen.forest.ForestConfig`, or a mapping of the fields that differ from the default
+    :class:`uasim.forestgen.forest.ForestConfig`, or a mapping of the fields that differ from the default
     forest's; None is the default forest).
     ``mission``: a mission TOML file or shipped mission name (None and ``"default"`` are the default
     loop). ``aircraft``: a shipped aircraft name or TOML file. ``sensors``: preset names or sensor TOML
-    files (LIDARs, cameras, IMU, GNSS). ``sim``: a :class:`flightsim.simulate.SimConfig` or a mapping of
+    files (LIDARs, cameras, IMU, GNSS). ``sim``: a :class:`uasim.flightsim.simulate.SimConfig` or a mapping of
     its fields (nested tables for ``guidance``, ``avoidance``, ``wind``); None for the defaults.
 
     Overrides change single fields without a file, validated as a file's keys would be:
@@ -174,7 +174,7 @@ class FlyConfig:
     ``aircraft_overrides = {"battery_wh": 100.0}``, ``mission_overrides = {"airspeed_mps": 16.0,
     "altitude_m": 15.0}`` (``altitude_m`` sets the z of every waypoint and of the start).
 
-    ``feasibility``: before the flight, ask the feasibility reference (:mod:`flightsim.feasibility`)
+    ``feasibility``: before the flight, ask the feasibility reference (:mod:`uasim.flightsim.feasibility`)
     whether any path through the mission exists in the true geometry at the aircraft's turn radius,
     keeping clear by what the planner keeps from its map: the collision radius, the avoidance margin
     and half a map cell's diagonal (``summary["feasibility"]``).
@@ -210,10 +210,10 @@ class FlyConfig:
     noise_seed_used: int = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        from flightsim.aircraft import load_aircraft
-        from flightsim.mission import load_mission
-        from flightsim.simulate import SimConfig, check_mission_airspeed, sim_config_from_mapping
-        from forestgen.forest import ForestConfig
+        from uasim.flightsim.aircraft import load_aircraft
+        from uasim.flightsim.mission import load_mission
+        from uasim.flightsim.simulate import SimConfig, check_mission_airspeed, sim_config_from_mapping
+        from uasim.forestgen.forest import ForestConfig
         from uasim.config import from_mapping
 
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -357,9 +357,9 @@ def _plain(value):
 
 def resolve_sensor(name_or_path: str):
     """A sensor preset name or TOML file -> its config (scenes' LIDAR/camera or flightsim's IMU/GNSS)."""
-    from flightsim.navsensors import list_presets as nav_presets
-    from flightsim.navsensors import load_nav_sensor
-    from scenes.sensors import load_sensor, preset_names
+    from uasim.flightsim.navsensors import list_presets as nav_presets
+    from uasim.flightsim.navsensors import load_nav_sensor
+    from uasim.scenes.sensors import load_sensor, preset_names
     from uasim.config import load_toml
 
     path = Path(name_or_path)
@@ -549,9 +549,9 @@ def _collision_report(scene, result, obstacle_band_m: float, near_m: float) -> d
 
 def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = None) -> FlightRun:
     """Fly ``config``: build or load the scene, place the sensors, simulate, and summarise."""
-    from forestgen.forest import generate_forest
-    from forestgen.usd import write_usd
-    from scenes.loading import load_scene
+    from uasim.forestgen.forest import generate_forest
+    from uasim.forestgen.usd import write_usd
+    from uasim.scenes.loading import load_scene
 
     if not isinstance(config, FlyConfig):
         raise InputError(f"config must be a FlyConfig, got {type(config).__name__}")
@@ -579,7 +579,7 @@ def _prepare_scene(scene, mission, aircraft, range_sensors) -> bool:
     (corner overshoot, avoidance arcs and their recovery); queries beyond that build their own
     geometry as without it. (On the default mission one turn radius left 5 scene builds, two none.)
     """
-    from scenes.raycast import CLEARANCE_FIRST_PASS_M
+    from uasim.scenes.raycast import CLEARANCE_FIRST_PASS_M
 
     reach_m = max([float(s.range_max_m) for s in range_sensors] + [CLEARANCE_FIRST_PASS_M])
     stray_m = 2.0 * aircraft.turn_radius_m(mission.airspeed_mps)
@@ -608,8 +608,8 @@ def _feasibility(config: FlyConfig, scene):
     :data:`_FEASIBILITY_CACHE`). It keeps the clearance the planner keeps from its map: the collision
     radius, the avoidance margin, and half a map cell's diagonal (an occupied cell's centre may lie
     that far from its surface)."""
-    from flightsim.feasibility import FeasibilityConfig, check_feasibility
-    from flightsim.simulate import check_mission_airspeed
+    from uasim.flightsim.feasibility import FeasibilityConfig, check_feasibility
+    from uasim.flightsim.simulate import check_mission_airspeed
 
     aircraft, mission, sim_cfg = config.aircraft_config, config.mission_config, config.sim_config
     kwargs = dict(
@@ -629,10 +629,10 @@ def _feasibility(config: FlyConfig, scene):
 
 
 def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
-    from flightsim.oracle import OracleConfig, OracleSensor
-    from flightsim.protocols import SensorLoad
-    from flightsim.simulate import simulate
-    from scenes.lidar import LidarConfig, LidarRangeSensor
+    from uasim.flightsim.oracle import OracleConfig, OracleSensor
+    from uasim.flightsim.protocols import SensorLoad
+    from uasim.flightsim.simulate import simulate
+    from uasim.scenes.lidar import LidarConfig, LidarRangeSensor
 
     aircraft, mission, sensor_configs = config.aircraft_config, config.mission_config, config.sensor_configs
     mission.check_inside(scene.bounds_m)
@@ -829,7 +829,7 @@ def write_flight_outputs(run: FlightRun, out_dir: str | Path) -> Path:
 
     Everything goes to a temporary folder first and is moved into ``out_dir`` at the end.
     """
-    from flightsim.trajectory import write_trajectory_csv
+    from uasim.flightsim.trajectory import write_trajectory_csv
     from uasim.fileio import atomic_dir
     from uasim.plots import plot_map, plot_power
 

@@ -5,7 +5,7 @@ every worker would start a full pool of OpenMP (numba kernels), BLAS and Open3D 
 the pools would fight over the cores. :func:`limit_threads` sets the usual environment variables (read
 by OpenMP and BLAS when they load, so they take effect in a process that has not loaded them yet, such
 as a worker about to start), numba's thread count, and the count uasim's Open3D casts ask for
-(:func:`open3d_threads`, which ``scenes.Scene`` reads; 0 means all cores).
+(:func:`open3d_threads`, which ``uasim.scenes.Scene`` reads; 0 means all cores).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from forestgen.usd import read_tree_table
+from uasim.forestgen.usd import read_tree_table
 
 SMALL = ["--size", "120", "80", "--density", "0.01"]
 
@@ -104,7 +104,7 @@ def test_scene_info_bad_files(run_cli, tmp_path):
 
 
 def test_console_script_help_is_fast_and_lazy():
-    code = "import sys; from cli.main import cli; import click; " \
+    code = "import sys; from uasim.cli.main import cli; import click; " \
            "sys.argv=['uasim','--help']\ntry:\n cli.main(prog_name='uasim')\nexcept SystemExit: pass\n" \
            "print('open3d' in sys.modules, 'pxr' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

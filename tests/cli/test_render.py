@@ -1,12 +1,12 @@
-"""``uasim render`` and :func:`scenes.render.render`: files, frames, seeds, and bad input."""
+"""``uasim render`` and :func:`uasim.scenes.render.render`: files, frames, seeds, and bad input."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from scenes.pointcloud_io import read_ply
-from scenes.render import PoseTrack, parse_pose, render, trajectory_frames
+from uasim.scenes.pointcloud_io import read_ply
+from uasim.scenes.render import PoseTrack, parse_pose, render, trajectory_frames
 from uasim.errors import InputError
 from uasim.frames import world_from_body
 
@@ -110,7 +110,7 @@ def test_trajectory_writes_one_scan_per_frame_taken_while_moving(room_obj, tmp_p
 
 
 def test_cli_trajectory_with_progress(run_cli, room_obj, tmp_path):
-    pytest.importorskip("flightsim.trajectory")
+    pytest.importorskip("uasim.flightsim.trajectory")
     csv = tmp_path / "trajectory.csv"
     t = np.linspace(0.0, 1.0, 11)
     rows = np.stack([t, -2.0 + 3.0 * t, 0.2 * t, 0.5 + 0 * t, 0.3 * t, 0 * t, 0 * t], axis=1)
@@ -162,8 +162,8 @@ def test_an_error_midway_leaves_nothing(room_obj, tmp_path):
 
 
 def test_camera_sensors_join_render(room_obj, tmp_path):
-    pytest.importorskip("scenes.camera_io")
-    from scenes.sensors import load_sensor
+    pytest.importorskip("uasim.scenes.camera_io")
+    from uasim.scenes.sensors import load_sensor
 
     (tmp_path / "cam.toml").write_text('type = "camera"\nwidth_px = 32\nheight_px = 24\nhfov_deg = 90\n')
     camera = load_sensor(tmp_path / "cam.toml")
@@ -236,7 +236,7 @@ def test_bad_scenes(run_cli, tmp_path):
     ],
 )
 def test_bad_trajectory_files(run_cli, room_obj, tmp_path, text, pattern):
-    pytest.importorskip("flightsim.trajectory")
+    pytest.importorskip("uasim.flightsim.trajectory")
     (tmp_path / "t.csv").write_text(text)
     res = run_cli("render", room_obj, "--trajectory", tmp_path / "t.csv", "--rate", "2", "--sensor", "generic-2d",
                   "-o", tmp_path / "out")

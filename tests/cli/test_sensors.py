@@ -8,7 +8,7 @@ LIDARS = {"generic-2d", "generic-2d-5deg", "hokuyo-utm-30lx", "livox-mid40", "ou
 
 
 def test_list_json_has_every_preset(run_cli):
-    from scenes.sensors import all_presets
+    from uasim.scenes.sensors import all_presets
 
     res = run_cli("sensors", "list", "--json")
     assert res.code == 0, res.err

@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import pytest
 
-from flightsim.aircraft import Aircraft, aircraft_fields, list_aircraft, load_aircraft
+from uasim.flightsim.aircraft import Aircraft, aircraft_fields, list_aircraft, load_aircraft
 from uasim.errors import InputError
 
 G = 9.80665

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.atmosphere import (
+from uasim.flightsim.atmosphere import (
     G0_MPS2,
     density_scalar_kg_m3,
     isa_density_kg_m3,

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.atmosphere import G0_MPS2
-from flightsim.avoidance import ArcAvoidance, AvoidanceConfig, predict_arcs
-from flightsim.mapping import OccupancyGrid
-from flightsim.protocols import RangeScan
+from uasim.flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.avoidance import ArcAvoidance, AvoidanceConfig, predict_arcs
+from uasim.flightsim.mapping import OccupancyGrid
+from uasim.flightsim.protocols import RangeScan
 from uasim.errors import InputError
 
 V = 15.0
@@ -148,7 +148,7 @@ def test_bad_avoidance_config(kwargs, match):
 
 
 def test_compiled_path_clearance_matches_the_numpy_path_and_distances():
-    from flightsim.avoidance import _min_distance, _min_distance_kernel
+    from uasim.flightsim.avoidance import _min_distance, _min_distance_kernel
 
     rng = np.random.default_rng(1)
     av = make(grid_with_hits([(30.0, 0.0)]))

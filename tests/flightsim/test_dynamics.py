@@ -7,11 +7,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from flightsim.aircraft import load_aircraft
-from flightsim.atmosphere import isa_density_kg_m3
-from flightsim.dynamics import STATE, Controls, PointMassModel
-from flightsim.integrators import INTEGRATORS, euler, get_integrator, rk4
-from flightsim.power import power
+from uasim.flightsim.aircraft import load_aircraft
+from uasim.flightsim.atmosphere import isa_density_kg_m3
+from uasim.flightsim.dynamics import STATE, Controls, PointMassModel
+from uasim.flightsim.integrators import INTEGRATORS, euler, get_integrator, rk4
+from uasim.flightsim.power import power
 from uasim.errors import InputError
 
 G = 9.80665
@@ -239,9 +239,9 @@ def test_vehicle_modules_import_no_open3d_pxr_or_scenes():
 
     code = (
         "import sys\n"
-        "import flightsim.atmosphere, flightsim.aircraft, flightsim.power, flightsim.dynamics\n"
-        "import flightsim.integrators, flightsim.wind, flightsim.navsensors\n"
-        "bad = [m for m in ('open3d', 'pxr', 'scenes') if m in sys.modules]\n"
+        "import uasim.flightsim.atmosphere, uasim.flightsim.aircraft, uasim.flightsim.power, uasim.flightsim.dynamics\n"
+        "import uasim.flightsim.integrators, uasim.flightsim.wind, uasim.flightsim.navsensors\n"
+        "bad = [m for m in ('open3d', 'pxr', 'uasim.scenes') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
@@ -249,7 +249,7 @@ def test_vehicle_modules_import_no_open3d_pxr_or_scenes():
 
 @pytest.mark.parametrize("lags", [(0.0, 0.0), (0.4, 0.0), (0.0, 0.9), (0.5, 1.2)])
 def test_compiled_step_matches_the_python_integrators_bit_for_bit(aircraft, lags):
-    from flightsim.integrators import get_scalar_integrator
+    from uasim.flightsim.integrators import get_scalar_integrator
 
     rng = np.random.default_rng(7)
     model = model_for(aircraft, site_altitude_m=1500.0, bank_lag_s=lags[0], airspeed_lag_s=lags[1])

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.atmosphere import G0_MPS2
-from flightsim.feasibility import FeasibilityConfig, check_feasibility
-from flightsim.mission import Mission
-from flightsim.worlds import CylinderWorld
+from uasim.flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.feasibility import FeasibilityConfig, check_feasibility
+from uasim.flightsim.mission import Mission
+from uasim.flightsim.worlds import CylinderWorld
 from uasim.errors import InputError
 
 V = 15.0

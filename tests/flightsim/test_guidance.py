@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.atmosphere import G0_MPS2
-from flightsim.guidance import PID, GuidanceConfig, WaypointGuidance, wrap_angle_rad
+from uasim.flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.guidance import PID, GuidanceConfig, WaypointGuidance, wrap_angle_rad
 from uasim.errors import InputError
 
 V = 15.0

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.mapping import OccupancyGrid, tree_detection_stats
-from flightsim.protocols import RangeScan
-from flightsim.worlds import AnalyticLidar2D, CylinderWorld
+from uasim.flightsim.mapping import OccupancyGrid, tree_detection_stats
+from uasim.flightsim.protocols import RangeScan
+from uasim.flightsim.worlds import AnalyticLidar2D, CylinderWorld
 from uasim.errors import InputError
 from uasim.frames import world_from_body
 
@@ -201,7 +201,7 @@ def test_bad_grid_settings(kwargs, match):
 
 
 def test_many_beam_scans_merge_rings_sharing_an_azimuth(monkeypatch):
-    import flightsim.mapping as mapping
+    import uasim.flightsim.mapping as mapping
 
     # A VLP-16-like scan: 16 rings from -15 to +15 deg, 0.4 deg apart in azimuth, random returns.
     rng = np.random.default_rng(0)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.mission import Mission, default_mission, lawnmower, list_missions, load_mission
+from uasim.flightsim.mission import Mission, default_mission, lawnmower, list_missions, load_mission
 from uasim.errors import InputError
 
 

@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from flightsim.navsensors import (
+from uasim.flightsim.navsensors import (
     Gnss,
     GnssConfig,
     Imu,

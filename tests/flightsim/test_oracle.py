@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.mapping import OccupancyGrid
-from flightsim.oracle import OracleConfig, OracleSensor
-from flightsim.worlds import CylinderWorld
+from uasim.flightsim.mapping import OccupancyGrid
+from uasim.flightsim.oracle import OracleConfig, OracleSensor
+from uasim.flightsim.worlds import CylinderWorld
 from uasim.errors import InputError
 from uasim.frames import world_from_body
 

@@ -8,18 +8,18 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.aircraft import load_aircraft
-from flightsim.atmosphere import G0_MPS2
-from flightsim.avoidance import AvoidanceConfig
-from flightsim.feasibility import check_feasibility
-from flightsim.mapping import OccupancyGrid
-from flightsim.mission import Mission
-from flightsim.oracle import OracleConfig, OracleSensor
-from flightsim.planner import PlannerConfig, RecedingHorizonPlanner, _arc, _lookup, primitive_path
-from flightsim.protocols import RangeScan
-from flightsim.simulate import SimConfig, simulate
-from flightsim.wind import WindConfig
-from flightsim.worlds import AnalyticLidar2D, CylinderWorld
+from uasim.flightsim.aircraft import load_aircraft
+from uasim.flightsim.atmosphere import G0_MPS2
+from uasim.flightsim.avoidance import AvoidanceConfig
+from uasim.flightsim.feasibility import check_feasibility
+from uasim.flightsim.mapping import OccupancyGrid
+from uasim.flightsim.mission import Mission
+from uasim.flightsim.oracle import OracleConfig, OracleSensor
+from uasim.flightsim.planner import PlannerConfig, RecedingHorizonPlanner, _arc, _lookup, primitive_path
+from uasim.flightsim.protocols import RangeScan
+from uasim.flightsim.simulate import SimConfig, simulate
+from uasim.flightsim.wind import WindConfig
+from uasim.flightsim.worlds import AnalyticLidar2D, CylinderWorld
 from uasim.errors import InputError
 
 V = 15.0

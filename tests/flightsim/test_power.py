@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.aircraft import Aircraft
-from flightsim.power import drag_n, lift_coefficient, power, power_scalar, thrust_n
+from uasim.flightsim.aircraft import Aircraft
+from uasim.flightsim.power import drag_n, lift_coefficient, power, power_scalar, thrust_n
 from uasim.errors import InputError
 
 G = 9.80665

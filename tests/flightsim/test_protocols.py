@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.protocols import ClearanceQuery, RangeScan, RangeSensor, SensorLoad
-from flightsim.worlds import AnalyticLidar2D, CylinderWorld
+from uasim.flightsim.protocols import ClearanceQuery, RangeScan, RangeSensor, SensorLoad
+from uasim.flightsim.worlds import AnalyticLidar2D, CylinderWorld
 from uasim.errors import InputError
 from uasim.frames import world_from_body
 

@@ -11,17 +11,17 @@ import sys
 import numpy as np
 import pytest
 
-from flightsim.aircraft import load_aircraft
-from flightsim.avoidance import AvoidanceConfig
-from flightsim.guidance import GuidanceConfig
-from flightsim.mapping import tree_detection_stats
-from flightsim.mission import Mission, default_mission
-from flightsim.navsensors import load_nav_sensor
-from flightsim.protocols import SensorLoad
-from flightsim.simulate import OUTCOMES, SimConfig, simulate
-from flightsim.trajectory import TRAJECTORY_COLUMNS, write_trajectory_csv
-from flightsim.wind import WindConfig
-from flightsim.worlds import AnalyticLidar2D, CylinderWorld
+from uasim.flightsim.aircraft import load_aircraft
+from uasim.flightsim.avoidance import AvoidanceConfig
+from uasim.flightsim.guidance import GuidanceConfig
+from uasim.flightsim.mapping import tree_detection_stats
+from uasim.flightsim.mission import Mission, default_mission
+from uasim.flightsim.navsensors import load_nav_sensor
+from uasim.flightsim.protocols import SensorLoad
+from uasim.flightsim.simulate import OUTCOMES, SimConfig, simulate
+from uasim.flightsim.trajectory import TRAJECTORY_COLUMNS, write_trajectory_csv
+from uasim.flightsim.wind import WindConfig
+from uasim.flightsim.worlds import AnalyticLidar2D, CylinderWorld
 from uasim.errors import InputError
 
 G = 9.80665
@@ -247,11 +247,11 @@ def test_site_altitude_sets_the_air_density_of_the_power_model():
 def test_flightsim_imports_no_open3d_usd_or_scenes():
     code = (
         "import sys, numpy as np\n"
-        "from flightsim import simulate, load_aircraft, default_mission, CylinderWorld, AnalyticLidar2D\n"
+        "from uasim.flightsim import simulate, load_aircraft, default_mission, CylinderWorld, AnalyticLidar2D\n"
         "w = CylinderWorld([[50.0, 50.0]], [0.3])\n"
         "simulate(load_aircraft(), default_mission(side_m=60), range_sensors=[AnalyticLidar2D(w)], clearance=w,\n"
         "         rng=np.random.default_rng(0))\n"
-        "bad = [m for m in ('open3d', 'pxr', 'scenes') if m in sys.modules]\n"
+        "bad = [m for m in ('open3d', 'pxr', 'uasim.scenes') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
@@ -267,10 +267,10 @@ def test_start_inside_an_obstacle_is_a_collision_at_once():
 def test_compiled_kernels_fly_the_same_flight_as_the_numpy_references(tmp_path, monkeypatch):
     """End to end: the flight with every compiled kernel and with every numpy / Python reference path in
     its place gives the same trajectory.csv bytes, map and hits."""
-    from flightsim.avoidance import ArcAvoidance, _min_distance
-    from flightsim.dynamics import PointMassModel
-    from flightsim.integrators import get_scalar_integrator
-    from flightsim.mapping import OccupancyGrid
+    from uasim.flightsim.avoidance import ArcAvoidance, _min_distance
+    from uasim.flightsim.dynamics import PointMassModel
+    from uasim.flightsim.integrators import get_scalar_integrator
+    from uasim.flightsim.mapping import OccupancyGrid
 
     world = CylinderWorld([(120.0, y) for y in np.arange(-60.0, 60.1, 10.0)] + [(60.0, 25.0), (180.0, -8.0)],
                           [0.3] * 13 + [2.0, 1.5])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flightsim.trajectory import TRAJECTORY_COLUMNS, read_trajectory_csv, write_trajectory_csv
+from uasim.flightsim.trajectory import TRAJECTORY_COLUMNS, read_trajectory_csv, write_trajectory_csv
 from uasim.errors import InputError
 
 

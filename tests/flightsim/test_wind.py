@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from flightsim.wind import TURBULENCE_LEVELS, Wind, WindConfig, dryden_parameters
+from uasim.flightsim.wind import TURBULENCE_LEVELS, Wind, WindConfig, dryden_parameters
 from uasim.errors import InputError
 
 FT = 0.3048

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from forestgen.forest import ForestConfig, generate_forest
-from forestgen.usd import write_usd
+from uasim.forestgen.forest import ForestConfig, generate_forest
+from uasim.forestgen.usd import write_usd
 
 
 def _blender_python():

@@ -15,7 +15,7 @@ import pytest
 from scipy import stats
 from scipy.spatial import cKDTree
 
-from forestgen import points as P
+from uasim.forestgen import points as P
 from uasim.errors import InputError
 
 ALPHA = 1e-4

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from forestgen import species as species_mod
-from forestgen.species import DETAILS, SPECIES, Species, TreePrototype, get_species
+from uasim.forestgen import species as species_mod
+from uasim.forestgen.species import DETAILS, SPECIES, Species, TreePrototype, get_species
 from uasim.errors import InputError
 
 CASES = [(name, detail) for name in sorted(SPECIES) for detail in DETAILS]

@@ -1,7 +1,7 @@
 import numpy as np
 import trimesh
 
-from forestgen.terrain import make_terrain
+from uasim.forestgen.terrain import make_terrain
 
 BOUNDS = (-100.0, -50.0, 100.0, 50.0)
 

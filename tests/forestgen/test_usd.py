@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from pxr import Usd, UsdGeom, UsdSemantics, UsdShade
 
-from forestgen.forest import ForestConfig, generate_forest
-from forestgen.usd import read_tree_table, scene_info, validate_stage, write_usd
+from uasim.forestgen.forest import ForestConfig, generate_forest
+from uasim.forestgen.usd import read_tree_table, scene_info, validate_stage, write_usd
 from uasim.errors import InputError
 
 SMALL = dict(size_m=(200.0, 150.0), density_per_m2=0.004)

@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from scenes._reference import reference_cast
-from scenes.camera import CameraConfig, optical_rays, render_frame
-from scenes.materials import Material
-from scenes.raycast import Scene, SceneMesh
+from uasim.scenes._reference import reference_cast
+from uasim.scenes.camera import CameraConfig, optical_rays, render_frame
+from uasim.scenes.materials import Material
+from uasim.scenes.raycast import Scene, SceneMesh
 from uasim.config import from_mapping
 from uasim.errors import InputError
 from uasim.frames import world_from_body
@@ -311,7 +311,7 @@ def test_bad_camera_fields_raise_named_errors(kwargs, match):
 
 
 def test_sensor_file_fields_are_checked_by_name(tmp_path):
-    from scenes.sensors import load_sensor
+    from uasim.scenes.sensors import load_sensor
 
     path = tmp_path / "cam.toml"
     path.write_text('type = "camera"\npreset = "mv-global-shutter"\nhfov_dg = 50\n')
@@ -326,7 +326,7 @@ def test_sensor_file_fields_are_checked_by_name(tmp_path):
 
 
 def test_presets_load_with_their_datasheet_numbers():
-    from scenes.sensors import load_sensor
+    from uasim.scenes.sensors import load_sensor
 
     d435 = load_sensor("realsense-d435")
     assert (d435.type, d435.width_px, d435.height_px, d435.range_min_m, d435.range_max_m) == ("depth_camera", 1280, 720, 0.3, 10.0)

@@ -11,11 +11,11 @@ import pytest
 from pycocotools import mask as mask_util
 from pycocotools.coco import COCO
 
-from forestgen.forest import TreeTable
-from scenes.camera import CameraConfig, optical_rays, render_frame
-from scenes.camera_io import InstanceCodes, coco_instances, write_camera_frames
-from scenes.materials import Material
-from scenes.raycast import Scene, SceneMesh
+from uasim.forestgen.forest import TreeTable
+from uasim.scenes.camera import CameraConfig, optical_rays, render_frame
+from uasim.scenes.camera_io import InstanceCodes, coco_instances, write_camera_frames
+from uasim.scenes.materials import Material
+from uasim.scenes.raycast import Scene, SceneMesh
 from uasim.errors import InputError
 from uasim.frames import world_from_body
 

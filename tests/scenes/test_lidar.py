@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from scenes.lidar import Lidar, LidarConfig, LidarRangeSensor, subray_offsets
-from scenes.materials import Material
-from scenes.raycast import Scene, SceneMesh
-from scenes.sensors import load_sensor
+from uasim.scenes.lidar import Lidar, LidarConfig, LidarRangeSensor, subray_offsets
+from uasim.scenes.materials import Material
+from uasim.scenes.raycast import Scene, SceneMesh
+from uasim.scenes.sensors import load_sensor
 from uasim.config import from_mapping
 from uasim.errors import InputError
 from uasim.frames import world_from_body
@@ -424,7 +424,7 @@ def test_range_sensor_protocol(room):
     scene = Scene.from_meshes([box_mesh([3.0, -10.0, -1.0], [4.0, 10.0, 1.0], 1)])  # a wall east only
     cfg = dataclasses.replace(load_sensor("generic-2d"), name="scanner")
     sensor = LidarRangeSensor(scene, cfg)
-    protocols = pytest.importorskip("flightsim.protocols")
+    protocols = pytest.importorskip("uasim.flightsim.protocols")
     assert isinstance(sensor, protocols.RangeSensor)
     assert (sensor.name, sensor.mass_kg, sensor.power_w, sensor.range_max_m, sensor.rate_hz) == (
         "scanner", cfg.mass_kg, cfg.power_w, 30.0, 10.0)
@@ -466,8 +466,8 @@ def test_bad_scan_arguments(room):
 
 @pytest.fixture(scope="module")
 def small_forest(tmp_path_factory):
-    forestgen = pytest.importorskip("forestgen")
-    from scenes.loading import load_scene
+    forestgen = pytest.importorskip("uasim.forestgen")
+    from uasim.scenes.loading import load_scene
 
     forest = forestgen.generate_forest(forestgen.ForestConfig(size_m=(60.0, 60.0), density_per_m2=0.01, seed=3))
     path = forestgen.write_usd(forest, tmp_path_factory.mktemp("forest") / "forest.usdc")

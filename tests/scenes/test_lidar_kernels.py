@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from scenes.lidar import (
+from uasim.scenes.lidar import (
     Lidar, LidarConfig, LidarRangeSensor, _column_sum_f32, _segment_sum_f32, _sum_rows,
 )
-from scenes.materials import Material
-from scenes.raycast import Hits, Scene, SceneMesh, _Active, _RawCast, homogeneous, rays_from_pose, unit_rays
+from uasim.scenes.materials import Material
+from uasim.scenes.raycast import Hits, Scene, SceneMesh, _Active, _RawCast, homogeneous, rays_from_pose, unit_rays
 from uasim.frames import rotation_from_ypr, world_from_body
 
 
@@ -56,7 +56,7 @@ def test_unit_rays_equal_rays_from_pose():
 
 
 def test_unit_rays_in_parallel_blocks_give_the_same_bytes():
-    from scenes.raycast import PARALLEL_RAYS
+    from uasim.scenes.raycast import PARALLEL_RAYS
 
     rng = np.random.default_rng(3)
     d = rng.normal(size=(PARALLEL_RAYS + 8191 * 3 + 5, 3))  # several blocks and a ragged last one

@@ -7,8 +7,8 @@ import pytest
 import trimesh
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSemantics, UsdShade, Vt
 
-from scenes.loading import load_scene
-from scenes.materials import DEFAULT_MATERIALS
+from uasim.scenes.loading import load_scene
+from uasim.scenes.materials import DEFAULT_MATERIALS
 from uasim.errors import InputError
 
 MM = 1e-3
@@ -66,7 +66,7 @@ def test_left_handed_orientation_and_double_sided(tmp_path):
     scene = load_scene(tmp_path / "lh.usda")
     assert scene.materials[0].double_sided
     # winding flipped to right-handed: the stored triangle's normal points down (-z)
-    from scenes.raycast import PackedMeshes  # noqa: F401  (the scene keeps winding in its arrays)
+    from uasim.scenes.raycast import PackedMeshes  # noqa: F401  (the scene keeps winding in its arrays)
 
     tri = scene._static.vertices32[scene._static.faces32[0]].astype(float)
     assert np.cross(tri[1] - tri[0], tri[2] - tri[0])[2] < 0

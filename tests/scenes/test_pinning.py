@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from forestgen.forest import ForestConfig, generate_forest
-from forestgen.usd import write_usd
-from scenes.loading import load_scene
-from scenes.materials import Material
-from scenes.raycast import Scene, SceneMesh
+from uasim.forestgen.forest import ForestConfig, generate_forest
+from uasim.forestgen.usd import write_usd
+from uasim.scenes.loading import load_scene
+from uasim.scenes.materials import Material
+from uasim.scenes.raycast import Scene, SceneMesh
 
 BARK = Material("bark", (0.3, 0.2, 0.1), 0.4)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from scenes.pointcloud_io import (
+from uasim.scenes.pointcloud_io import (
     PointCloud,
     asprs_class,
     read_ply,
@@ -34,7 +34,7 @@ def make_cloud(n: int = 50, seed: int = 0, offset=(500_000.0, 4_000_000.0, 200.0
 
 
 def test_ply_read_by_open3d(tmp_path):
-    from scenes._open3d import o3d
+    from uasim.scenes._open3d import o3d
 
     cloud = make_cloud()
     write_ply(tmp_path / "a.ply", cloud)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from scenes._open3d import o3d
-from scenes._reference import reference_cast, reference_distance
-from scenes.materials import DEFAULT_MATERIALS, Material, default_material
-from scenes.raycast import Hits, Scene, SceneMesh
+from uasim.scenes._open3d import o3d
+from uasim.scenes._reference import reference_cast, reference_distance
+from uasim.scenes.materials import DEFAULT_MATERIALS, Material, default_material
+from uasim.scenes.raycast import Hits, Scene, SceneMesh
 from uasim.errors import InputError
 
 MM = 1e-3
@@ -323,7 +323,7 @@ def test_hits_is_a_frozen_dataclass_with_lazy_fields():
     hits = scene.cast([0, 0, 2.0], [[0, 0, -1.0], [0, 0, 1.0]])
     assert [f.name for f in dataclasses.fields(Hits)][:9] == [
         "t_m", "hit", "point_w", "normal_w", "instance_id", "class_id", "material_id", "uv", "cos_incidence"]
-    from scenes.raycast import _LAZY
+    from uasim.scenes.raycast import _LAZY
 
     assert hits.__dict__["instance_id"] is _LAZY  # not computed until read
     assert hits.instance_id.tolist() == [3, -1]
@@ -338,7 +338,7 @@ def test_hits_is_a_frozen_dataclass_with_lazy_fields():
 
 def test_small_casts_with_a_range_match_the_reference_and_the_direct_cast(monkeypatch):
     # Small casts with a finite range take the bounded any-hit test first (Scene._cast_within).
-    from scenes import raycast
+    from uasim.scenes import raycast
 
     rng = np.random.default_rng(9)
     tm = trimesh.creation.icosphere(subdivisions=2, radius=2.0)
@@ -372,7 +372,7 @@ def test_small_casts_with_a_range_match_the_reference_and_the_direct_cast(monkey
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_bbox_kernel_equals_column_reductions(dtype):
-    from scenes.raycast import _bbox
+    from uasim.scenes.raycast import _bbox
 
     rng = np.random.default_rng(7)
     pts = rng.normal(0.0, 1e3, (5000, 6)).astype(dtype)
@@ -391,7 +391,7 @@ def test_bbox_kernel_equals_column_reductions(dtype):
 
 
 def test_length_arrays_are_checked_in_one_pass_and_by_numpy_alike():
-    from scenes.raycast import _as_lengths
+    from uasim.scenes.raycast import _as_lengths
 
     good = np.linspace(0.0, 5.0, 1000)
     assert _as_lengths("r", good, 1000).tolist() == good.tolist()
@@ -419,7 +419,7 @@ def test_openmp_threads_wait_passively_unless_the_user_says_otherwise():
 
 
 def test_checked_lengths_are_checked_once_and_cast_like_an_array():
-    from scenes.raycast import CheckedLengths
+    from uasim.scenes.raycast import CheckedLengths
 
     v = np.array([[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0]], float)
     scene = Scene.from_meshes([SceneMesh(v, np.array([[0, 1, 2], [0, 2, 3]]), 1, "ground", default_material("ground"))])

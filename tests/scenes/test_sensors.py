@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scenes.lidar import LidarConfig
-from scenes.sensors import (
+from uasim.scenes.lidar import LidarConfig
+from uasim.scenes.sensors import (
     PRESET_DIR,
     check_sensor_name,
     list_presets,
@@ -121,11 +121,11 @@ def test_list_presets_and_summary():
 
 
 def test_navigation_sensors_come_from_flightsim(tmp_path):
-    nav = pytest.importorskip("flightsim.navsensors")
+    nav = pytest.importorskip("uasim.flightsim.navsensors")
     for cfg in nav.list_presets():
         assert load_sensor(cfg.name) == cfg
         assert sensor_summary(cfg)["type"] in ("imu", "gnss", "oracle")
-    import flightsim
+    from uasim import flightsim
 
     first = nav.list_presets()[0]
     preset_file = next((p for p in (Path(flightsim.__file__).parent / "data" / "sensors").glob("*.toml")

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from scenes import shading
-from scenes.camera import CameraConfig, optical_rays, render_frame
-from scenes.materials import Material
-from scenes.raycast import Scene, SceneMesh
+from uasim.scenes import shading
+from uasim.scenes.camera import CameraConfig, optical_rays, render_frame
+from uasim.scenes.materials import Material
+from uasim.scenes.raycast import Scene, SceneMesh
 from uasim.errors import InputError
 from uasim.frames import world_from_body
 

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from scenes import camera, shading
-from scenes.camera import CameraConfig, render_frame
-from scenes.materials import Material
-from scenes.raycast import Scene, SceneMesh
+from uasim.scenes import camera, shading
+from uasim.scenes.camera import CameraConfig, render_frame
+from uasim.scenes.materials import Material
+from uasim.scenes.raycast import Scene, SceneMesh
 from uasim.frames import world_from_body
 
 BARK = Material("Bark_conifer", (0.2, 0.15, 0.11), 0.35)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSemantics, Vt
 
-from scenes.loading import load_scene
+from uasim.scenes.loading import load_scene
 from uasim.errors import InputError
 
 TRUNK_RADIUS_M = 0.3

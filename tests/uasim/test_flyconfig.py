@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from forestgen.forest import ForestConfig
+from uasim.forestgen.forest import ForestConfig
 from uasim.errors import InputError
 from uasim.pipeline import RECORD_FIELDS, FlyConfig, default_fly_mission, run_flight, run_record, seed_streams
 

@@ -9,9 +9,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from forestgen.forest import ForestConfig, TreeTable, generate_forest
-from forestgen.species import get_species
-from forestgen.usd import write_usd
+from uasim.forestgen.forest import ForestConfig, TreeTable, generate_forest
+from uasim.forestgen.species import get_species
+from uasim.forestgen.usd import write_usd
 from uasim.pipeline import FlyConfig, run_flight, run_record
 
 STRAIGHT = {"waypoints_m": ((180.0, 0.0, 10.0),), "start_m": (0.0, 0.0, 10.0), "start_heading_deg": 0.0,

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from forestgen.forest import ForestConfig
+from uasim.forestgen.forest import ForestConfig
 from uasim.errors import InputError
 from uasim.pipeline import FlyConfig, run_flight, write_flight_outputs
 

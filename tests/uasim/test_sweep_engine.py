@@ -102,7 +102,7 @@ def test_two_workers_give_the_same_results_as_one(reference, tmp_path):
 
 def _sweep_in_own_group(sweep_file: Path, out: Path, parts: int) -> subprocess.Popen:
     """`uasim sweep run` as a process-group leader on 1 worker, returned once ``parts`` parts exist."""
-    cmd = [sys.executable, "-c", "from cli.main import main; main()", "sweep", "run", str(sweep_file), "-o", str(out),
+    cmd = [sys.executable, "-c", "from uasim.cli.main import main; main()", "sweep", "run", str(sweep_file), "-o", str(out),
            "--workers", "1", "--quiet"]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120

@@ -10,8 +10,8 @@ def dask_setup(worker=None) -> None:
     from uasim.threads import limit_threads
 
     limit_threads(1)
-    import flightsim.simulate  # noqa: F401
-    import forestgen.usd  # noqa: F401
-    import scenes.lidar  # noqa: F401
-    import scenes.loading  # noqa: F401
+    import uasim.flightsim.simulate  # noqa: F401
+    import uasim.forestgen.usd  # noqa: F401
+    import uasim.scenes.lidar  # noqa: F401
+    import uasim.scenes.loading  # noqa: F401
     import uasim.pipeline  # noqa: F401

@@ -274,10 +274,10 @@ def _hints(cls) -> dict[str, Any]:
 
 def _field_target(path: str, base: dict, base_config, source: str, candidates: list[list[str]]):
     """(config class, field name) a dotted factor path names, for type checks; raises for bad paths."""
-    from flightsim.aircraft import Aircraft
-    from flightsim.mission import Mission
-    from flightsim.simulate import _SIM_PARTS, SimConfig
-    from forestgen.forest import ForestConfig
+    from uasim.flightsim.aircraft import Aircraft
+    from uasim.flightsim.mission import Mission
+    from uasim.flightsim.simulate import _SIM_PARTS, SimConfig
+    from uasim.forestgen.forest import ForestConfig
     from uasim.pipeline import resolve_sensor
 
     parts = path.split(".")
