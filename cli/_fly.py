@@ -24,19 +24,18 @@ import click
               help="First ask the feasibility reference whether any path through the mission exists.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.option("-o", "--output", "output", default=None, type=click.Path(file_okay=False),
-              help="Report folder [default: runs/<timestamp>].")
+              help="Report folder [default: runs/<timestamp>]; a folder uasim wrote is replaced whole.")
+@click.option("--overwrite", is_flag=True, help="Also replace an output folder that uasim did not write.")
 def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_seed, avoidance, feasibility, quiet,
-        output) -> None:
+        output, overwrite) -> None:
     """Fly a mission and write summary.json, trajectory.csv, lidar_map.ply, map.png and power.png."""
     import time
     from pathlib import Path
 
-    from uasim.errors import InputError
+    from uasim.fileio import check_output_dir
     from uasim.pipeline import DEFAULT_SENSORS, FlyConfig, run_flight, write_flight_outputs
 
     out = Path(output) if output else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
-    if out.exists() and not out.is_dir():
-        raise InputError(f"output {str(out)!r} exists and is not a directory")
     sim = {}
     if guidance is not None:
         sim["guidance"] = {"lateral": guidance}
@@ -47,6 +46,7 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
                        forest_seed=forest_seed, noise_seed=noise_seed, sim=sim or None, feasibility=feasibility)
     if out == Path("runs") / out.name:
         out.parent.mkdir(exist_ok=True)
+    check_output_dir(out, overwrite=overwrite)  # before the flight, not after it
 
     if quiet:
         run = run_flight(config)
@@ -55,7 +55,7 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
 
         with LazyProgress(1000, "flying") as bar:
             run = run_flight(config, progress=bar.fraction)
-    write_flight_outputs(run, out)
+    write_flight_outputs(run, out, overwrite=overwrite)
     s = run.summary
     click.echo(f"outcome            {s['outcome']}")
     click.echo(f"waypoints          {s['waypoints_reached']}/{s['waypoints_total']}")

@@ -15,8 +15,10 @@ import click
 @click.option("--frame", type=click.Choice(["world", "sensor"]), default="world", show_default=True,
               help="Coordinates of LIDAR points.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Root random seed.")
-@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
-def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, out_dir):
+@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Output folder; a folder uasim wrote is replaced whole.")
+@click.option("--overwrite", is_flag=True, help="Also replace an output folder that uasim did not write.")
+def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, out_dir, overwrite):
     """Render sensors in SCENE (USD, OBJ, PLY, GLB) at --pose, or along --trajectory at --rate."""
     from uasim.scenes.render import load_trajectory_frames, parse_pose, render as render_scene
     from uasim.errors import InputError
@@ -37,10 +39,11 @@ def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, out_
 
         with LazyProgress(total, "rendering") as bar:
             written = render_scene(scene, poses=poses, times_s=times_s, sensors=list(sensors), out_dir=out_dir,
-                                   formats=formats, frame=frame, seed=seed, progress=bar.update)
+                                   formats=formats, frame=frame, seed=seed, progress=bar.update,
+                                   overwrite=overwrite)
     else:
         written = render_scene(scene, poses=poses, times_s=times_s, sensors=list(sensors), out_dir=out_dir,
-                               formats=formats, frame=frame, seed=seed)
+                               formats=formats, frame=frame, seed=seed, overwrite=overwrite)
     for name, paths in written.items():
         if len(poses) > 1:  # one folder per sensor
             click.echo(f"{name}: {len(poses)} frames in {paths[0] if len(paths) == 1 else paths[0].parent}")

@@ -112,14 +112,18 @@ def report(sweep_dir) -> None:
 @click.option("-o", "--output", "output", required=True, type=click.Path(file_okay=False),
               help="Report folder of the flight (as 'uasim fly -o').")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def replay(sweep_dir, run_id, output, quiet) -> None:
+@click.option("--overwrite", is_flag=True, help="Also replace an output folder that uasim did not write.")
+def replay(sweep_dir, run_id, output, quiet, overwrite) -> None:
     """Fly run RUN_ID of the sweep in DIR again and write its full flight report (map.png, ...)."""
     from pathlib import Path
 
     from uasim.pipeline import run_flight, write_flight_outputs
     from uasim.sweep.engine import planned_config
 
+    from uasim.fileio import check_output_dir
+
     config = planned_config(Path(sweep_dir), run_id)
+    check_output_dir(output, overwrite=overwrite)
     if quiet:
         run_ = run_flight(config)
     else:
@@ -127,6 +131,6 @@ def replay(sweep_dir, run_id, output, quiet) -> None:
 
         with LazyProgress(1000, f"run {run_id}") as bar:
             run_ = run_flight(config, progress=bar.fraction)
-    write_flight_outputs(run_, output)
+    write_flight_outputs(run_, output, overwrite=overwrite)
     click.echo(f"outcome        {run_.summary['outcome']}")
     click.echo(f"report         {Path(output) / 'summary.json'} (map.png, power.png, trajectory.csv)")

@@ -7,6 +7,7 @@ load Open3D or USD. Every bad input ends as one line on stderr and exit status 2
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -57,8 +58,22 @@ def cli() -> None:
     """uasim: small-UAS conceptual design with the sensor suite as a design variable."""
 
 
+class Terminated(BaseException):
+    """SIGTERM or SIGHUP arrived: unwind like Ctrl-C, so every temporary output is removed on the way."""
+
+
+def _terminate(signum, frame):  # noqa: ARG001 - the signal handler's signature
+    raise Terminated(signum)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    """Run the command line; bad input and usage errors print one line and exit with status 2."""
+    """Run the command line; bad input and usage errors print one line and exit with status 2.
+
+    SIGTERM and SIGHUP (a killed job, a closed terminal) unwind the stack as Ctrl-C does, so the
+    atomic writers remove their temporary files and folders; the exit status is 128 + the signal.
+    """
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _terminate)
     try:
         cli.main(args=list(argv) if argv is not None else None, prog_name="uasim", standalone_mode=False)
     except InputError as exc:
@@ -70,9 +85,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     except click.ClickException as exc:
         click.echo(f"uasim: error: {exc.format_message()}", err=True)
         sys.exit(exc.exit_code)
-    except click.exceptions.Abort:
+    except (click.exceptions.Abort, KeyboardInterrupt):
         click.echo("uasim: aborted", err=True)
         sys.exit(130)
+    except Terminated as exc:
+        click.echo(f"uasim: terminated by {signal.Signals(exc.args[0]).name}", err=True)
+        sys.exit(128 + exc.args[0])
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
     sys.exit(0)

@@ -10,13 +10,16 @@
   "Vision meets robotics: the KITTI dataset", IJRR 32(11), 2013).
 - LAS 1.4 point format 6 through laspy: intensity scaled to 0..65535, return number, number of
   returns, ASPRS classification from the semantic class, GPS time = scan start time + ``t``, and extra
-  bytes ``ring``, ``instance_id``, ``class_id``.
+  bytes ``ring``, ``instance_id``, ``class_id``. The header's file creation date is fixed
+  (:data:`LAS_CREATION_DATE`, 2000-01-01) rather than today's, so the same seed gives the same bytes
+  on any day.
 
 Every writer goes through :func:`uasim.fileio.atomic_path`, so a failed write leaves no file.
 """
 
 from __future__ import annotations
 
+import datetime
 import json
 import os
 from dataclasses import dataclass, field
@@ -24,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uasim._version import __version__
 from uasim.config import check_choice
 from uasim.errors import InputError
 from uasim.fileio import atomic_path
@@ -31,6 +35,7 @@ from uasim.fileio import atomic_path
 __all__ = [
     "ASPRS_CLASSES",
     "FORMATS",
+    "LAS_CREATION_DATE",
     "PLY_DTYPE",
     "PointCloud",
     "asprs_class",
@@ -40,6 +45,9 @@ __all__ = [
     "write_ply",
     "write_point_cloud",
 ]
+
+# The LAS header's "file creation day/year": fixed, so that the bytes depend on the scan only.
+LAS_CREATION_DATE = datetime.date(2000, 1, 1)
 
 # format name -> file extension
 FORMATS: dict[str, str] = {"ply": ".ply", "kitti": ".bin", "las": ".las"}
@@ -268,10 +276,14 @@ def write_las(path: str | os.PathLike, cloud: PointCloud) -> Path:
 
     intensity -> round(intensity * 65535) clipped to 0..65535; classification per
     :data:`ASPRS_CLASSES`; gps_time = ``cloud.t0_s + t_s``; extra bytes ring, instance_id, class_id.
+    The header's creation date is :data:`LAS_CREATION_DATE` and its generating software
+    ``uasim <version>``, so the same scan gives the same bytes on any day.
     """
     import laspy
 
     header = laspy.LasHeader(point_format=6, version="1.4")
+    header.creation_date = LAS_CREATION_DATE
+    header.generating_software = f"uasim {__version__}"
     header.add_extra_dims(
         [
             laspy.ExtraBytesParams(name="ring", type=np.uint16, description="LIDAR channel"),

@@ -28,7 +28,7 @@ import numpy as np
 from uasim.scenes.pointcloud_io import FORMATS, write_point_cloud
 from uasim.config import check_choice, check_positive
 from uasim.errors import InputError
-from uasim.fileio import atomic_dir
+from uasim.fileio import atomic_dir, check_output_dir
 from uasim.frames import world_from_body
 
 __all__ = ["PoseTrack", "parse_pose", "render", "trajectory_frames", "load_trajectory_frames"]
@@ -169,6 +169,7 @@ def render(
     frame: str = "world",
     seed: int = 0,
     progress: Callable[[int], None] | None = None,
+    overwrite: bool = False,
 ) -> dict[str, list[Path]]:
     """Render every sensor at ``poses`` (T, 4, 4) world_from_body and ``times_s`` (T,) seconds.
 
@@ -176,6 +177,10 @@ def render(
     formats of LIDAR output ("ply", "kitti", "las"). ``frame``: LIDAR points in "world" or "sensor"
     coordinates. ``progress(n)`` is called with the number of frames just finished. Returns
     ``{sensor name: [written paths]}`` (a camera's entry is its folder).
+
+    ``out_dir`` is checked before any work and written atomically (:func:`uasim.fileio.atomic_dir`): it
+    ends as the complete output of this call, with ``uasim-manifest.json``, or untouched. A folder uasim
+    wrote before is replaced whole; any other non-empty folder is refused unless ``overwrite``.
     """
     from uasim.scenes.lidar import Lidar
 
@@ -196,6 +201,7 @@ def render(
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"--seed must be an integer >= 0, got {seed!r}")
     configs = _check_sensors(sensors)
+    out_dir = check_output_dir(out_dir, overwrite=overwrite)
 
     from uasim.scenes.loading import load_scene
 
@@ -203,9 +209,10 @@ def render(
     children = np.random.SeedSequence(int(seed)).spawn(len(configs))
     single = len(poses) == 1
     track = None if single else PoseTrack(times_s, poses)
-    out_dir = Path(out_dir)
     written: dict[str, list[Path]] = {}
-    with atomic_dir(out_dir) as tmp:
+    manifest = {"command": "render", "scene": str(scene_path), "sensors": [c.name for c in configs],
+                "frames": len(poses), "seed": int(seed)}
+    with atomic_dir(out_dir, overwrite=overwrite, manifest=manifest) as tmp:
         for cfg, child in zip(configs, children):
             if cfg.type == "lidar":
                 lidar = Lidar(cfg)

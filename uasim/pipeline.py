@@ -823,18 +823,22 @@ def _json_default(value):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def write_flight_outputs(run: FlightRun, out_dir: str | Path) -> Path:
+def write_flight_outputs(run: FlightRun, out_dir: str | Path, *, overwrite: bool = False) -> Path:
     """Write summary.json, trajectory.csv, lidar_map.ply, map.png, power.png, one CSV per IMU/GNSS
     (``<sensor name>.csv``) and forest.usdc when the forest was generated.
 
-    Everything goes to a temporary folder first and is moved into ``out_dir`` at the end.
+    Everything goes to a temporary folder first, which then replaces ``out_dir`` whole
+    (:func:`uasim.fileio.atomic_dir`, with ``uasim-manifest.json``): a folder uasim wrote before is
+    replaced, any other non-empty folder refused unless ``overwrite``. Check the place before flying
+    with :func:`uasim.fileio.check_output_dir`.
     """
     from uasim.flightsim.trajectory import write_trajectory_csv
     from uasim.fileio import atomic_dir
     from uasim.plots import plot_map, plot_power
 
     out_dir = Path(out_dir)
-    with atomic_dir(out_dir) as tmp:
+    manifest = {"command": "fly", "seed": run.summary.get("seed")}
+    with atomic_dir(out_dir, overwrite=overwrite, manifest=manifest) as tmp:
         (tmp / "summary.json").write_text(json.dumps(run.summary, indent=2, default=_json_default) + "\n")
         write_trajectory_csv(tmp / "trajectory.csv", run.trajectory)
         _write_xyz_ply(tmp / "lidar_map.ply", run.lidar_hits_w)

@@ -44,7 +44,7 @@ def test_single_pose_writes_every_format(run_cli, room_obj, tmp_path):
     res = run_cli("render", room_obj, "--pose", "1,0.5,0.2,30", "--sensor", "generic-2d", "--format", "ply,kitti,las",
                   "-o", out)
     assert res.code == 0, res.err
-    assert sorted(p.name for p in out.iterdir()) == ["generic-2d.bin", "generic-2d.las", "generic-2d.ply"]
+    assert sorted(p.name for p in out.iterdir()) == ["generic-2d.bin", "generic-2d.las", "generic-2d.ply", "uasim-manifest.json"]
     cloud = read_ply(out / "generic-2d.ply")
     assert len(cloud) == 360
     origin = np.array([1.0, 0.5, 0.2])

@@ -45,7 +45,7 @@ def test_default_suite_completes_and_reports(default_run, tmp_path):
     out = write_flight_outputs(default_run, tmp_path / "run")
     files = sorted(p.name for p in out.iterdir())
     assert files == ["forest.usdc", "lidar_map.ply", "map.png", "mems-imu.csv", "power.png", "summary.json",
-                     "trajectory.csv"]
+                     "trajectory.csv", "uasim-manifest.json"]
     imu = np.genfromtxt(out / "mems-imu.csv", delimiter=",", names=True)
     assert imu.dtype.names[:4] == ("t_s", "accel_b_mps2_x", "accel_b_mps2_y", "accel_b_mps2_z")
     # Level flight: the accelerometer reads about +g on the body z axis.
