@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 
 from uasim.flightsim.atmosphere import G0_MPS2
 from uasim.flightsim.mapping import OccupancyGrid
-from uasim._numba import numba
+from uasim._numba import NUMBA_CACHE, numba
 from uasim.config import check_choice, check_positive, check_range
 from uasim.errors import InputError
 
@@ -286,7 +286,7 @@ def _min_distance(xs: np.ndarray, ys: np.ndarray, occ: np.ndarray) -> np.ndarray
 _SINC_EPS = float(np.finfo(float).eps)  # np.sinc's stand-in for a zero argument
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _min_distance_kernel(px, py, occ):  # pragma: no cover - compiled
     """:func:`_min_distance` for 1-D ``px``, ``py`` (n,) by the dense formula: sqrt of the smallest
     squared distance, (n,) metres."""
@@ -297,7 +297,7 @@ def _min_distance_kernel(px, py, occ):  # pragma: no cover - compiled
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _nearest_d2(occ, x, y, best):  # pragma: no cover - compiled
     """The smaller of ``best`` and the squared distance (m^2) from (x, y) to the nearest row of ``occ``."""
     for j in range(occ.shape[0]):
@@ -309,7 +309,7 @@ def _nearest_d2(occ, x, y, best):  # pragma: no cover - compiled
     return best
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _path_clearance_kernel(occ, x_m, y_m, psi_rad, w, t_arc, vt_arc, vt_str, n_use):  # pragma: no cover - compiled
     """``_min_distance(*ArcAvoidance._path(...), occ).min()`` in one pass: the path of turn rate ``w``
     (rad/s) at the first ``n_use`` sample times (the cached terms of ArcAvoidance._time_terms), metres."""

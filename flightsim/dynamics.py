@@ -50,7 +50,7 @@ from uasim.flightsim.atmosphere import (
 )
 from uasim.flightsim.integrators import get_scalar_integrator
 from uasim.flightsim.power import PowerBreakdown, power_scalar, power_scalar_kernel
-from uasim._numba import numba
+from uasim._numba import NUMBA_CACHE, numba
 from uasim.config import check_finite, check_positive, check_range
 from uasim.errors import InputError
 
@@ -266,10 +266,10 @@ class PointMassModel:
 
 # ---- the compiled step (numba) --------------------------------------------------------------------
 # The atmosphere's density formula compiled (the same expressions, so the same numbers).
-_density_formula_kernel = numba.njit(cache=True, nogil=True, error_model="numpy")(density_formula_kg_m3)
+_density_formula_kernel = numba.njit(cache=NUMBA_CACHE, nogil=True, error_model="numpy")(density_formula_kg_m3)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, error_model="numpy")
 def _density_kernel(h):  # pragma: no cover - compiled
     """uasim.flightsim.atmosphere.density_scalar_kg_m3, NaN outside its valid range (where it raises)."""
     if not (ALTITUDE_MIN_M <= h <= ALTITUDE_MAX_M):
@@ -277,7 +277,7 @@ def _density_kernel(h):  # pragma: no cover - compiled
     return _density_formula_kernel(h)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, error_model="numpy")
 def _deriv_kernel(x, y, z, psi, energy, phi_s, v_s, bank, gamma, airspeed, wx, wy, wz, p):  # pragma: no cover
     """PointMassModel.derivatives_scalar: ``(ok, dx, dy, dz, dpsi, denergy, dphi, dv)``; ok False where
     that method raises (then the derivatives are meaningless)."""
@@ -313,7 +313,7 @@ def _deriv_kernel(x, y, z, psi, energy, phi_s, v_s, bank, gamma, airspeed, wx, w
     )
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, error_model="numpy")
 def _step_kernel(x, y, z, psi, energy, phi, v, bank, gamma, airspeed, wx, wy, wz, dt, code,
                  p):  # pragma: no cover - compiled
     """One integrator step (code 0: flightsim.integrators.rk4_scalar, 1: euler_scalar) of

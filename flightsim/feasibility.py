@@ -57,7 +57,7 @@ import numpy as np
 from uasim.flightsim.atmosphere import G0_MPS2
 from uasim.flightsim.mission import Mission
 from uasim.flightsim.protocols import ClearanceQuery, clearance_within
-from uasim._numba import numba
+from uasim._numba import NUMBA_CACHE, numba
 from uasim.config import check_positive, check_range
 from uasim.errors import InputError
 
@@ -202,7 +202,7 @@ def _path_altitudes(path: np.ndarray, route: np.ndarray, origin: np.ndarray, acc
     return z
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=NUMBA_CACHE)
 def _free_at(free, a, x0, y0, res, x, y):  # pragma: no cover - compiled
     ix = int(math.floor((x - x0) / res))
     iy = int(math.floor((y - y0) / res))
@@ -211,7 +211,7 @@ def _free_at(free, a, x0, y0, res, x, y):  # pragma: no cover - compiled
     return free[a, iy, ix]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=NUMBA_CACHE)
 def _hybrid_astar(free, leg_alt, targets, tail, kappa, p, sx, sy, spsi, max_exp):  # pragma: no cover - compiled
     """The search of :func:`check_feasibility`: (status 0 true | 1 false | 2 unknown, path (K, 2), expansions)."""
     x0, y0, res, step, sample, cell, nh, acc = p[0], p[1], p[2], p[3], p[4], p[5], int(p[6]), p[7]
@@ -317,14 +317,14 @@ def _hybrid_astar(free, leg_alt, targets, tail, kappa, p, sx, sy, spsi, max_exp)
     return 0, path, expansions
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=NUMBA_CACHE)
 def _grow(a, cap):  # pragma: no cover - compiled
     out = np.empty(cap)
     out[: a.shape[0]] = a
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=NUMBA_CACHE)
 def _grow_i(a, cap):  # pragma: no cover - compiled
     out = np.empty(cap, dtype=np.int64)
     out[: a.shape[0]] = a

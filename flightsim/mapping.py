@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from uasim.flightsim.protocols import RangeScan
-from uasim._numba import numba
+from uasim._numba import NUMBA_CACHE, numba
 from uasim.config import check_finite, check_positive
 from uasim.errors import InputError
 
@@ -481,7 +481,7 @@ def _merge_azimuths(d: np.ndarray, free_len: np.ndarray) -> tuple[np.ndarray, np
 # operation is reordered or fused and the map comes out bit for bit the same.
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _free_pass(grid, stamps, stamp, o, dx, dy, horiz, free_len, p):  # pragma: no cover - compiled
     """:meth:`OccupancyGrid._free_cells` and the free update of the reference: every cell sampled along
     each beam (direction dx, dy m; horizontal length ``horiz`` m; free stretch ``free_len`` m) gets
@@ -592,7 +592,7 @@ def _free_pass(grid, stamps, stamp, o, dx, dy, horiz, free_len, p):  # pragma: n
             stamps[lin] = stamp
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _sample_cell(s, hi32, lo32, du32, dv32, cu, cv, c_lin, stride, size):  # pragma: no cover - compiled
     """:meth:`OccupancyGrid._trace` for one sample at ``s`` = k step (float32 cells): clamped to
     [lo, hi], offset, truncated, flattened; held on the grid (as ``np.take(mode="clip")``)."""
@@ -602,7 +602,7 @@ def _sample_cell(s, hi32, lo32, du32, dv32, cu, cv, c_lin, stride, size):  # pra
     return min(max(lin, 0), size - 1)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _update_kernel(grid, blocks, stamps, stamp, o, ends, hit, own, free_dx, free_dy, free_h, free_l,
                    p):  # pragma: no cover - compiled
     """One scan into the map (:meth:`OccupancyGrid.update`); returns the number of obstacle hits on the
@@ -651,7 +651,7 @@ def _update_kernel(grid, blocks, stamps, stamp, o, ends, hit, own, free_dx, free
     return n_hit
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _occupied_near_kernel(grid, blocks, p, x_m, y_m, radius_m, l_occupied):  # pragma: no cover - compiled
     """:meth:`OccupancyGrid._occupied_centers_near_reference` in one pass: (K, 2) centres (m), block by
     block (row-major), and row-major within a block."""

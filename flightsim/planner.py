@@ -46,7 +46,7 @@ import numpy as np
 
 from uasim.flightsim.atmosphere import G0_MPS2
 from uasim.flightsim.mapping import _BLOCK, OccupancyGrid
-from uasim._numba import numba
+from uasim._numba import NUMBA_CACHE, numba
 from uasim.config import check_positive, check_range
 from uasim.errors import InputError
 
@@ -282,7 +282,7 @@ class RecedingHorizonPlanner:
 _BIG = 1.0e9
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _stamp(field, ix, iy, res, radius, jx0, jx1, jy0, jy1):  # pragma: no cover - compiled
     """Lower ``field[0]`` (cells jx0..jx1, jy0..jy1 inclusive) to the distance (m) from each cell centre
     to the centre of map cell (ix, iy), within ``radius`` (m); ``field[1:3]`` keep the nearest centre
@@ -301,7 +301,7 @@ def _stamp(field, ix, iy, res, radius, jx0, jx1, jy0, jy1):  # pragma: no cover 
                 field[2, jy, jx] = cy
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _sync_field(lo, blocks, bs, l_occ, stamped, field, ix0, ix1, iy0, iy1, radius, res):  # pragma: no cover - compiled
     """:meth:`RecedingHorizonPlanner._sync` over map cells ix0..ix1, iy0..iy1 (inclusive). Only the
     map's blocks of ``bs`` x ``bs`` cells flagged in ``blocks`` (ever hit) can hold occupied cells."""
@@ -348,7 +348,7 @@ def _sync_field(lo, blocks, bs, l_occ, stamped, field, ix0, ix1, iy0, iy1, radiu
                     _stamp(field, ix, iy, res, radius, 0, nx - 1, 0, ny - 1)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _dilate(mask, pad):  # pragma: no cover - compiled
     """``mask`` dilated by a square of half side ``pad`` cells (separable: rows, then columns)."""
     ny, nx = mask.shape
@@ -367,7 +367,7 @@ def _dilate(mask, pad):  # pragma: no cover - compiled
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _lookup(field, x0, y0, res, x, y):  # pragma: no cover - compiled
     """Distance (m) from (x, y) to the nearest stamped occupied cell centre: the smallest distance to
     the nearest centres recorded in the 3 x 3 field cells around it (the nearest centre of a point is
@@ -389,7 +389,7 @@ def _lookup(field, x0, y0, res, x, y):  # pragma: no cover - compiled
     return best
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _observed(obs, ox0, oy0, res, x, y):  # pragma: no cover - compiled
     ix = int(math.floor((x - ox0) / res))
     iy = int(math.floor((y - oy0) / res))
@@ -398,7 +398,7 @@ def _observed(obs, ox0, oy0, res, x, y):  # pragma: no cover - compiled
     return obs[iy, ix]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _arc(x, y, psi, v, bank, t):  # pragma: no cover - compiled
     """The state after holding ``bank`` for ``t`` s from (x, y, psi): :func:`primitive_path`."""
     w = 9.80665 * math.tan(bank) / v
@@ -410,7 +410,7 @@ def _arc(x, y, psi, v, bank, t):  # pragma: no cover - compiled
     return x + chord * math.cos(psi + half), y + chord * math.sin(psi + half), psi + w * t
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _pursuit_bank(x, y, psi, tx, ty, gain, bank_max):  # pragma: no cover - compiled
     """The guidance's pursuit law: bank (rad) = ``gain`` x the heading error to (tx, ty), saturated."""
     err = math.atan2(ty - y, tx - x) - psi
@@ -418,7 +418,7 @@ def _pursuit_bank(x, y, psi, tx, ty, gain, bank_max):  # pragma: no cover - comp
     return min(max(gain * err, -bank_max), bank_max)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _pursuit_step(x, y, psi, tx, ty, v, gain, bank_max, dt):  # pragma: no cover - compiled
     """One Euler step of ``dt`` s at airspeed ``v`` under :func:`_pursuit_bank` (the heading's
     midpoint for the position): the new (x, y, psi)."""
@@ -427,7 +427,7 @@ def _pursuit_step(x, y, psi, tx, ty, v, gain, bank_max, dt):  # pragma: no cover
     return x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), psi + w * dt
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _primitive(p, dist, obs, x, y, psi, bank, s0, n):  # pragma: no cover - compiled
     """Check one primitive from (x, y, psi), path distance ``s0`` (m) at its start, ``n`` samples.
 
@@ -464,7 +464,7 @@ def _primitive(p, dist, obs, x, y, psi, bank, s0, n):  # pragma: no cover - comp
     return xe, ye, pe, best, blocked_at, unknown, reached
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _arc_clear(p, dist, x, y, psi, bank, t_s, n):  # pragma: no cover - compiled
     """Whether holding ``bank`` for ``t_s`` s from (x, y, psi) stays clear (``n`` samples)."""
     v, r_inf = p[3], p[5]
@@ -476,14 +476,14 @@ def _arc_clear(p, dist, x, y, psi, bank, t_s, n):  # pragma: no cover - compiled
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _tightest_first(banks, i):  # pragma: no cover - compiled
     """The i-th of ``banks`` (sorted, symmetric) in the order tightest left, tightest right, ..., level."""
     a = banks.shape[0]
     return banks[i // 2] if i % 2 == 0 else banks[a - 1 - i // 2]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _escape_clear(p, dist, banks, x, y, psi, n_esc):  # pragma: no cover - compiled
     """Whether the vehicle can leave (x, y, psi) clear for the escape distance: two constant-bank arcs
     of half of it each, any of ``banks`` (the first tried from the tightest turns, which leave a
@@ -505,7 +505,7 @@ def _escape_clear(p, dist, banks, x, y, psi, n_esc):  # pragma: no cover - compi
     return False
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _dubins_to_disc(x, y, psi, tx, ty, radius, accept):  # pragma: no cover - compiled
     """Length (m) of the shortest turn-then-straight path (at turn radius ``radius``) from the pose
     (x, y, psi) into the disc of radius ``accept`` around (tx, ty): the Dubins distance to a point
@@ -537,7 +537,7 @@ def _dubins_to_disc(x, y, psi, tx, ty, radius, accept):  # pragma: no cover - co
     return best
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _cost(p, x_end, y_end, psi_end, banks_sum, first_bank, min_clear, horizon_m, reached):  # pragma: no cover - compiled
     """A plan's cost (module doc): progress is the drop in the Dubins distance to the target's
     acceptance disc (:func:`_dubins_to_disc`) per metre of horizon. A plan that enters the disc scores
@@ -571,7 +571,7 @@ def _cost(p, x_end, y_end, psi_end, banks_sum, first_bank, min_clear, horizon_m,
     return c
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _guidance_check(p, dist, obs, banks, n_total, n_esc):  # pragma: no cover - compiled
     """The guidance's own path over the ``n_total`` primitives of the horizon, predicted as pure
     pursuit of the target (:func:`_pursuit_step`, Euler steps of one sample spacing),
@@ -607,7 +607,7 @@ def _guidance_check(p, dist, obs, banks, n_total, n_esc):  # pragma: no cover - 
     return 1, best + r_inf
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _search(p, dist, obs, options, banks, depth, n_per, n_esc):  # pragma: no cover - compiled
     """Breadth-first search over ``len(options) ** depth`` plans (module doc; an option is a bank held,
     or NaN for the guidance's pursuit law; escapes use ``banks``). Returns (status: 2 safe, 1 clear, 0
@@ -696,7 +696,7 @@ def _search(p, dist, obs, options, banks, depth, n_per, n_esc):  # pragma: no co
     return 0, _indices(best, a, depth)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _indices(j, a, depth):  # pragma: no cover - compiled
     out = np.empty(depth, dtype=np.int64)
     for level in range(depth - 1, -1, -1):

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uasim.flightsim.atmosphere import G0_MPS2
-from uasim._numba import numba
+from uasim._numba import NUMBA_CACHE, numba
 from uasim.config import check_finite
 from uasim.errors import InputError
 
@@ -165,4 +165,4 @@ def power_scalar(
 
 # The same function compiled (numba, no fastmath: the same operations in the same order, so the same
 # numbers), for the compiled integrator step of flightsim.dynamics.
-power_scalar_kernel = numba.njit(cache=True, nogil=True, error_model="numpy")(power_scalar)
+power_scalar_kernel = numba.njit(cache=NUMBA_CACHE, nogil=True, error_model="numpy")(power_scalar)

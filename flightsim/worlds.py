@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from uasim.flightsim.protocols import RangeScan
-from uasim._numba import numba
+from uasim._numba import NUMBA_CACHE, numba
 from uasim.config import check_finite, check_positive, check_range
 from uasim.errors import InputError
 
@@ -272,7 +272,7 @@ class AnalyticLidar2D:
         return RangeScan(origin_w=origin, endpoints_w=ends, hit=hit)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _cast_kernel(o, d, centers, radii, buckets, starts, members, geo):  # pragma: no cover - compiled
     """:meth:`AnalyticLidar2D.cast_reference` beam by beam: ``(t (M,), endpoints (M, 3))`` with the
     endpoint at range t on a hit and at the range limit on a miss.

@@ -62,7 +62,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, Literal
 
-from uasim._numba import numba
+from uasim._numba import NUMBA_CACHE, numba
 import numpy as np
 
 from uasim.scenes.pointcloud_io import PointCloud
@@ -769,7 +769,7 @@ class LidarRangeSensor:
 _MODE_CODES = {"first": 0, "last": 1, "strongest": 2, "all": 3}
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _pairwise_f32(a, start, n):  # pragma: no cover - compiled
     """numpy's float32 pairwise sum of ``a[start:start + n]`` (n <= 128: one block)."""
     if n < 8:
@@ -798,7 +798,7 @@ def _pairwise_f32(a, start, n):  # pragma: no cover - compiled
     return res
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _column_sum_f32(a, n):  # pragma: no cover - compiled
     """``_sum_rows`` of one pulse: ``a[:n]`` added in numpy's order for an (n, B) column sum."""
     if n < 8:
@@ -809,7 +809,7 @@ def _column_sum_f32(a, n):  # pragma: no cover - compiled
     return _pairwise_f32(a, 0, n)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _segment_sum_f32(a, start, n):  # pragma: no cover - compiled
     """``np.add.reduceat`` of one float32 segment: its first value plus numpy's pairwise sum of the rest."""
     if n == 1:
@@ -817,7 +817,7 @@ def _segment_sum_f32(a, start, n):  # pragma: no cover - compiled
     return a[start] + _pairwise_f32(a, start + 1, n - 1)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, error_model="numpy")
 def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, inst_tab, cls_tab, sub_energy,
                     n_beams, ref_m, sep_m, min_intensity, mode, max_returns):  # pragma: no cover
     """Echoes of every pulse from one cast's Open3D answer, detected and selected.
@@ -989,7 +989,7 @@ def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, 
             inst, cls)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _beam_points_kernel(dirs, beams, range_m, rot, origin, out, row0):  # pragma: no cover - compiled
     """``out[row0 + k] = rot @ dirs[beams[k]] * range_m[k] + origin``: world points on beam axes.
 
@@ -1003,7 +1003,7 @@ def _beam_points_kernel(dirs, beams, range_m, rot, origin, out, row0):  # pragma
             out[row0 + k, i] = (d0 * rot[i, 0] + d1 * rot[i, 1] + d2 * rot[i, 2]) * r + origin[i]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _lean_endpoints_kernel(t_m, range_min_m, range_max_m, dirs, rot, origin):  # pragma: no cover - compiled
     """Endpoints of a one-ray-per-pulse scan: the hits (``range_min_m <= t_m < inf``, float32 compare)
     at their range, in pulse order, then the other pulses at ``range_max_m``; and the hit flags."""

@@ -37,7 +37,7 @@ import numpy as np
 
 from uasim.scenes._open3d import o3d
 from uasim.scenes.materials import Material, default_material
-from uasim._numba import numba
+from uasim._numba import NUMBA_CACHE, numba
 from uasim.errors import InputError
 
 __all__ = ["Hits", "InstancedMeshes", "Material", "NearestSurface", "PackedMeshes", "Scene", "SceneMesh"]
@@ -786,7 +786,7 @@ def _instance_bounds(layer: InstancedMeshes, chunk: int = 65536) -> tuple[np.nda
     return lo, hi, reach
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _covers_kernel(grid, have, lo_x, lo_y, hi_x, hi_y, range_m, lod_m, pad_m, ts, ox, oy, exact):
     """:meth:`_Tiling.covered` over the dense tile grid, with the arithmetic of :meth:`_Tiling.reach`."""
     nx, ny = grid.shape
@@ -817,7 +817,7 @@ def _covers_kernel(grid, have, lo_x, lo_y, hi_x, hi_y, range_m, lod_m, pad_m, ts
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _near_route_kernel(route_xy, cx, cy, half_diag, slack):
     """Whether a box of centre (cx, cy) and half-diagonal ``half_diag`` lies within ``slack`` of a route point."""
     for k in range(len(route_xy)):
@@ -893,7 +893,7 @@ def _bbox(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.array([c.min() for c in cols], np.float64), np.array([c.max() for c in cols], np.float64)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _lengths_ok_kernel(arr, allow_inf):  # pragma: no cover - compiled
     """Every value >= 0 (not NaN), and finite unless ``allow_inf`` (no early exit: it vectorises)."""
     bad = 0
@@ -903,7 +903,7 @@ def _lengths_ok_kernel(arr, allow_inf):  # pragma: no cover - compiled
     return bad == 0
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _bbox_kernel(points, out):  # pragma: no cover - compiled
     """out[0] = column minima, out[1] = column maxima of points[:, :3] (N >= 1); NaN for a column
     holding a NaN."""
@@ -1004,7 +1004,7 @@ def is_rotation(rotation: np.ndarray) -> bool:
     return bool(_is_rotation_kernel(np.ascontiguousarray(r)))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _is_rotation_kernel(r):  # pragma: no cover - compiled
     """max |r^T r - I| <= 1e-9 (False for NaN)."""
     worst = 0.0
@@ -1060,7 +1060,7 @@ def unit_rays(directions: np.ndarray, rotation: np.ndarray, origin: np.ndarray) 
     return out
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True, parallel=True)
 def _rays_kernel_parallel(dirs, rot, origin, out):  # pragma: no cover - compiled
     """:func:`_rays_kernel` over blocks of 8,192 rays in parallel (the same bytes)."""
     n = len(dirs)
@@ -1069,7 +1069,7 @@ def _rays_kernel_parallel(dirs, rot, origin, out):  # pragma: no cover - compile
         _rays_kernel(dirs[lo:min(n, lo + 8192)], rot, origin, out[lo:min(n, lo + 8192)])
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _rays_kernel(dirs, rot, origin, out):  # pragma: no cover - compiled
     """float32 (N, 6) rays ``[origin, rot @ d]`` of unit directions dirs (N, 3) float64 or float32
     (widened to float64), into ``out``.

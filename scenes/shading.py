@@ -952,12 +952,12 @@ def _render_rgb_numpy(scene, hits, idx, miss, n, materials, mat_table, material_
 # 8-bit step, before the lookups dropped the coordinate wrap (which moves 3 of the benchmark frame's
 # 921,600 values by one step); depth, normals and ids are the same bytes.
 
-from uasim._numba import numba  # noqa: E402
+from uasim._numba import NUMBA_CACHE, numba  # noqa: E402
 
 _F = np.float32
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_hash01(ix, iy, iz, seed):
     """:func:`_hash01` of one lattice point (numba widens integer products: each is masked to 32 bits)."""
     m = np.uint64(0xFFFFFFFF)
@@ -977,20 +977,20 @@ def _nb_hash01(ix, iy, iz, seed):
 # The textures are uint8 levels (1.25 MB in all, float32 would be 5 MB): in a camera frame the
 # shading runs after Open3D's casts have filled the caches, and the 8-bit textures made it a fifth
 # faster there (14.1 -> 11.1 ms at 640 x 480), for the same texture values.
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_u8(v):
     """A uint8 texel level as float32 (0 to 255)."""
     return np.float32(v)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_lerp2(tex, y0, y1, x0, x1, c, gx, fx, gy, fy):
     """Channel c of the bilinear blend of uint8 texels (y0|y1, x0|x1) with weights (gy|fy, gx|fx), in [0, 1]."""
     return ((_nb_u8(tex[y0, x0, c]) * gx + _nb_u8(tex[y0, x1, c]) * fx) * gy
             + (_nb_u8(tex[y1, x0, c]) * gx + _nb_u8(tex[y1, x1, c]) * fx) * fy) * np.float32(1.0 / 255.0)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_lerp3(tex, z0, z1, y0, y1, x0, x1, c, gx, fx, gy, fy, gz, fz):
     """Channel c of the trilinear blend of uint8 texels (z0|z1, y0|y1, x0|x1), in :func:`_nb_lerp2`'s order."""
     near = (_nb_u8(tex[z0, y0, x0, c]) * gx + _nb_u8(tex[z0, y0, x1, c]) * fx) * gy + (
@@ -1000,7 +1000,7 @@ def _nb_lerp3(tex, z0, z1, y0, y1, x0, x1, c, gx, fx, gy, fy, gz, fz):
     return (near * gz + far * fz) * np.float32(1.0 / 255.0)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_tex2(tex, x, y):
     """Bilinear sample (4 channels) of the periodic (256, 256, 4) uint8 texture [row y, column x].
 
@@ -1015,7 +1015,7 @@ def _nb_tex2(tex, x, y):
             _nb_lerp2(tex, y0, y1, x0, x1, 2, gx, fx, gy, fy), _nb_lerp2(tex, y0, y1, x0, x1, 3, gx, fx, gy, fy))
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_tex3(tex, x, y, z):
     """Trilinear sample (4 channels) of the periodic (64, 64, 64, 4) uint8 texture stored [z, y, x] (the
     period applied to the texel indices, as in :func:`_nb_tex2`)."""
@@ -1030,19 +1030,19 @@ def _nb_tex3(tex, x, y, z):
             _nb_lerp3(tex, z0, z1, y0, y1, x0, x1, 3, gx, fx, gy, fy, gz, fz))
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_point(d, t, origin, j, c):
     """World coordinate c of hit j: origin + t d in float64, rounded to float32 (as render_rgb forms it)."""
     return np.float32(np.float64(t[j] * d[j, c]) + origin[c])
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_smooth(e0, e1, x):
     t = min(max((x - np.float32(e0)) * np.float32(1.0 / (e1 - e0)), np.float32(0.0)), np.float32(1.0))
     return t * t * (np.float32(3.0) - np.float32(2.0) * t)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_ground(base, moss, dry, f, km, kd):
     """One channel of the ground colour: moss and dry-leaf tints, then the litter pattern."""
     col = base + moss * (base * km - base)
@@ -1050,7 +1050,7 @@ def _nb_ground(base, moss, dry, f, km, kd):
     return col * f
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_faces_sun(hit, normal, sun, j):
     return hit[j] and normal[j, 0] * sun[0] + normal[j, 1] * sun[1] + normal[j, 2] * sun[2] > np.float32(0.0)
 
@@ -1058,7 +1058,7 @@ def _nb_faces_sun(hit, normal, sun, j):
 _SEGMENT_CHUNK = 8192
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_put_segment(seg, reach_out, pixel_out, m, j, n0, n1, n2, px, py, pz, sun, offset, eps, top_m, inv_sz,
                     shadow_max_m):
     """Row m of a shadow-segment table for pixel j (hit point p, sun-facing normal n): the start
@@ -1076,7 +1076,7 @@ def _nb_put_segment(seg, reach_out, pixel_out, m, j, n0, n1, n2, px, py, pz, sun
     return sx, sy, sz
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True, parallel=True)
 def _k_segments(hit, d, t, origin, normal, sun, offset, eps, top_m, inv_sz, shadow_max_m, seg, reach_out, li_out,
                 box_out):
     """Shadow segments of the hit pixels whose normal faces the sun, in pixel order (see shadow_segments).
@@ -1120,7 +1120,7 @@ def _k_segments(hit, d, t, origin, normal, sun, offset, eps, top_m, inv_sz, shad
     return start[n_chunks]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
 def _k_visible(li, occluded, visible):
     """``visible[li[i]] = 1`` for every segment i that nothing occludes (one pass, no index arrays)."""
     for i in range(len(occluded)):
@@ -1128,7 +1128,7 @@ def _k_visible(li, occluded, visible):
             visible[li[i]] = np.float32(1.0)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=NUMBA_CACHE, nogil=True, inline="always")
 def _nb_sky(d, j, sun, sun_rgb, horizon, zenith, disk_cos, disk, tone_lut, tone_scale, rgb):
     """Sky radiance along ray j (:func:`sky_radiance`), tone-mapped into rgb[j]."""
     top = np.float32(len(tone_lut) - 1)
@@ -1154,7 +1154,7 @@ def _nb_sky(d, j, sun, sun_rgb, horizon, zenith, disk_cos, disk, tone_lut, tone_
 
 # fastmath 'contract' lets LLVM fuse multiply-adds (FMA): 12% faster, and the colours move by at
 # most one 8-bit step (38 of the benchmark frame's 921,600 values); no other fast-math assumption.
-@numba.njit(cache=True, nogil=True, parallel=True, fastmath={"contract"})
+@numba.njit(cache=NUMBA_CACHE, nogil=True, parallel=True, fastmath={"contract"})
 def _k_shade(hit, d, t, origin, normal, prim, tab_material, class_id, instance_id, bary, uv_table, has_uv,
              mat_table, kind_table, class_kind, tree_ids, crown_lo, crown_rows, crown_base, crown_span, crown_tint,
              tex2, tex3, sun, visible, sun_rgb, sky_light, leaf_light, bounce, through_k, haze_k, air_lut, horizon, zenith,
@@ -1306,7 +1306,7 @@ def _k_shade(hit, d, t, origin, normal, prim, tab_material, class_id, instance_i
                     rgb[j, c] = tone_lut[int(x)]
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
+@numba.njit(cache=NUMBA_CACHE, nogil=True, parallel=True)
 def _k_labels(t_raw, reach, rays, normals, prim, tri_count, tab_instance, tab_class, cos_axis,
              range_min, hit_out, t_out, normal_out, instance_out, class_out, z_out, range_out,
              valid_out, shadow, origin, sun, offset, eps, top_m, inv_sz, shadow_max_m, lane_rows, seg, seg_reach,

@@ -1,9 +1,9 @@
 """The one module through which uasim (scenes and flightsim alike) imports numba, configured once.
 
-Parallel kernels use numba's OpenMP threading layer. Left to choose, numba first probes for Intel TBB
-and, when the installed TBB is too old, prints a warning in every process before falling back to
-OpenMP; naming the layer skips the probe and the warning. A user's own ``NUMBA_THREADING_LAYER``
-setting wins.
+Threading. Parallel kernels use numba's OpenMP threading layer. Left to choose, numba first probes
+for Intel TBB and, when the installed TBB is too old, prints a warning in every process before
+falling back to OpenMP; naming the layer skips the probe and the warning. A user's own
+``NUMBA_THREADING_LAYER`` setting wins.
 
 OpenMP threads wait passively (``OMP_WAIT_POLICY=PASSIVE``, unless the user set it): by default
 GNU OpenMP keeps its workers spinning for a while after each parallel kernel, and on a small
@@ -11,17 +11,81 @@ machine they then take the cores from the Open3D (TBB) cast that follows. Measur
 a VLP-16 scan whose ray builder runs in parallel went from 0.82 to 0.87 of the raw cast's speed,
 and a camera frame from 0.72 to 0.74. libgomp reads the variable when it loads, which is at the
 first parallel kernel, after this module.
+
+Kernel cache. The compiled kernels are cached on disk (``cache=NUMBA_CACHE``), which saves about
+10 s of compiling in every new process. numba writes its cache beside the source files, else under
+the user's home; in a read-only install used with an unwritable home (a container, a shared
+install) both fail and numba refuses to load the kernels ("cannot cache function"). So, unless the
+user set ``NUMBA_CACHE_DIR``, the cache goes to the first writable of: the ``__pycache__`` folders
+beside our sources (numba's own choice), ``$XDG_CACHE_HOME/uasim/numba`` (default
+``~/.cache/uasim/numba``), and ``<temp dir>/uasim-numba-<user id>``. When none can be written the
+kernels are compiled in every process without a cache (``NUMBA_CACHE`` is False).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import tempfile
+from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+__all__ = ["NUMBA_CACHE", "NUMBA_CACHE_DIR", "numba"]
+
+_KERNEL_PACKAGES = ("uasim", "uasim.scenes", "uasim.flightsim")
+
+
+def _writable(folder: Path) -> bool:
+    """Whether files can be created in ``folder`` (made if missing); tried, not judged from permissions."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError:
+        return False
+    return True
+
+
+def _source_folders() -> list[Path]:
+    folders = []
+    for name in _KERNEL_PACKAGES:
+        spec = importlib.util.find_spec(name)
+        folders += [Path(p) for p in (spec.submodule_search_locations or [])] if spec else []
+    return folders
+
+
+def _user_cache_root() -> Path | None:
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    if xdg:
+        return Path(xdg)
+    home = os.path.expanduser("~")
+    return None if home == "~" else Path(home) / ".cache"
+
+
+def choose_cache_dir() -> tuple[bool, str | None]:
+    """``(caching on, NUMBA_CACHE_DIR to set or None for numba's default)``, by the order above."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return True, None
+    if all(_writable(folder / "__pycache__") for folder in _source_folders()):
+        return True, None
+    candidates = []
+    root = _user_cache_root()
+    if root is not None:
+        candidates.append(root / "uasim" / "numba")
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    candidates.append(Path(tempfile.gettempdir()) / f"uasim-numba-{uid}")
+    for folder in candidates:
+        if _writable(folder):
+            return True, str(folder)
+    return False, None
+
+
+NUMBA_CACHE, NUMBA_CACHE_DIR = choose_cache_dir()
+if NUMBA_CACHE_DIR is not None:
+    os.environ["NUMBA_CACHE_DIR"] = NUMBA_CACHE_DIR  # read by numba when it is imported, just below
 
 import numba  # noqa: E402
 
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "omp"
-
-__all__ = ["numba"]
