@@ -21,6 +21,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from uasim.config import check_choice, load_toml
 from uasim.config import from_mapping as _from_mapping
 from uasim.errors import InputError
@@ -174,8 +176,30 @@ def all_presets() -> list:
     return list_presets() + (list(nav.list_presets()) if nav is not None else [])
 
 
+def _json_value(value: Any) -> Any:
+    if isinstance(value, (list, tuple)):
+        return [_json_value(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _json_value(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return str(value)
+
+
+def sensor_fields(config) -> dict[str, Any]:
+    """Every field of a sensor config by name, JSON-ready (the values the sensor really runs with)."""
+    if not dataclasses.is_dataclass(config):
+        return {}
+    return {f.name: _json_value(getattr(config, f.name)) for f in dataclasses.fields(config)}
+
+
 def sensor_summary(config) -> dict[str, Any]:
-    """A JSON-ready summary of any sensor config: name, type, key parameters, mass, power, rate.
+    """A JSON-ready summary of any sensor config: name, type, key parameters, mass, power, rate, and
+    ``fields``: every field of the config (:func:`sensor_fields`), realism settings included.
 
     Key parameters come from the config's own ``summary()`` method when it has one.
     """
@@ -194,4 +218,5 @@ def sensor_summary(config) -> dict[str, Any]:
         "power_w": float(getattr(config, "power_w", float("nan"))),
         "rate_hz": float(getattr(config, "rate_hz", float("nan"))),
         "parameters": dict(params),
+        "fields": sensor_fields(config),
     }

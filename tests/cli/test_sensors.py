@@ -38,3 +38,32 @@ def test_list_table(run_cli):
 def test_unknown_subcommand_is_a_usage_error(run_cli):
     res = run_cli("sensors", "show")
     assert res.code == 2 and res.err.startswith("uasim: error: ")
+
+
+def test_list_json_fields_are_every_field_and_match_the_preset_files(run_cli):
+    """Every field is listed (realism settings too), and every value written in a preset file is the
+    value listed; the rest are the config defaults."""
+    import dataclasses
+    import tomllib
+    from pathlib import Path
+
+    import uasim.flightsim
+    import uasim.scenes
+    from uasim.scenes.sensors import all_presets
+
+    rows = {r["name"]: r for r in json.loads(run_cli("sensors", "list", "--json").out)}
+    for config in all_presets():
+        fields = rows[config.name]["fields"]
+        assert set(fields) == {f.name for f in dataclasses.fields(config)}
+    vlp = rows["velodyne-vlp16"]["fields"]
+    for key in ("beam_divergence_mrad", "subrays", "returns", "min_return_intensity", "dropout_rate"):
+        assert key in vlp
+    folders = [Path(p.__file__).parent / "data" / "sensors" for p in (uasim.scenes, uasim.flightsim)]
+    files = [f for folder in folders for f in sorted(folder.glob("*.toml"))]
+    assert {f.stem for f in files} == set(rows)
+    for path in files:
+        written = tomllib.loads(path.read_text())
+        listed = rows[path.stem]["fields"]
+        for key, value in written.items():
+            if key != "preset":  # 1 == 1.0 in Python, so integer TOML values compare with float fields
+                assert rows[path.stem]["fields"][key] == value, (path.name, key)
