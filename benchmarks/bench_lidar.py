@@ -7,6 +7,10 @@
   preset as shipped (3 mrad divergence, 7 sub-rays: the target, >= 0.85), and for information the
   same LIDAR with divergence off (one ray per pulse: a cast 7 times smaller against the same
   per-point work of noise and packing, so a lower ratio).
+- ``lidar_trajectory_vs_fixed``: a VLP-16 scan along a trajectory (18 m/s and turning at 20 deg/s,
+  the pose interpolated at each firing time by ``PoseTrack``, as ``uasim render --trajectory`` does)
+  over the same scan held at a fixed pose: the median over repeats of the paired time ratio
+  (target <= 1.2).
 - ``lidar_points_per_s``: returned points per second of scan time for the VLP-16 and the paper's
   2-D scanner at 1 and 5 degrees.
 
@@ -97,6 +101,32 @@ def _time_lidar(scene, config, pose, repeats=REPEATS) -> dict:
             "ratio": float(np.median(ratios))}
 
 
+def _time_moving(scene, config, pose, repeats=REPEATS) -> dict:
+    from uasim.frames import world_from_body
+    from uasim.scenes.lidar import Lidar
+    from uasim.scenes.render import PoseTrack
+
+    scan_s = 1.0 / config.rate_hz
+    end = pose @ world_from_body(18.0 * scan_s, 0.0, 0.0, np.radians(20.0) * scan_s)
+    track = PoseTrack(np.array([0.0, scan_s]), np.stack([pose, end]))
+    lidar = Lidar(config)
+    for _ in range(2):  # warm both paths
+        lidar.scan(scene, pose, rng=np.random.default_rng(0))
+        lidar.scan(scene, track, rng=np.random.default_rng(0))
+    t_fixed, t_moving = [], []
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        lidar.scan(scene, pose, rng=np.random.default_rng(k))
+        t1 = time.perf_counter()
+        lidar.scan(scene, track, rng=np.random.default_rng(k))
+        t2 = time.perf_counter()
+        t_fixed.append(t1 - t0)
+        t_moving.append(t2 - t1)
+    ratios = np.array(t_moving) / np.array(t_fixed)
+    return {"ratio": float(np.median(ratios)), "fixed_s": float(np.median(t_fixed)),
+            "moving_s": float(np.median(t_moving))}
+
+
 def run() -> list[dict]:
     from uasim.scenes.sensors import load_sensor
 
@@ -112,6 +142,10 @@ def run() -> list[dict]:
             "generic-2d-5deg": load_sensor("generic-2d-5deg"),
         }
         results = {name: _time_lidar(scene, cfg, pose) for name, cfg in cases.items()}
+        moving = _time_moving(scene, vlp, pose)
+    rows.append({"name": "lidar_trajectory_vs_fixed", "sensor": "velodyne-vlp16", "value": moving["ratio"],
+                 "unit": "ratio", "target": "<= 1.2", "fixed_scan_s": moving["fixed_s"],
+                 "trajectory_scan_s": moving["moving_s"], "trees": TREES})
     for name, target in (("velodyne-vlp16", ">= 0.85"), ("velodyne-vlp16 (divergence off)", None)):
         r = results[name]
         rows.append({

@@ -408,7 +408,7 @@ class Lidar:
 
     def _run(self, scene, world_from_body: PoseLike, *, t0_s: float, rng: np.random.Generator,
              frame: str = "world", want_misses: bool = False) -> _ScanResult:
-        from uasim.scenes.raycast import _RawCast, is_rotation, rotate_rows, unit_rays
+        from uasim.scenes.raycast import _RawCast, is_rotation, moving_unit_rays, rotate_rows, unit_rays
 
         cfg = self.config
         check_choice("frame", frame, ("world", "sensor"))
@@ -422,16 +422,20 @@ class Lidar:
 
         # Rays in the world frame, all beams and sub-rays at once.
         if moving:
-            rot, org = w_from_s[:, :3, :3], w_from_s[:, :3, 3]
-            ray_time = np.tile(pat.time_index, n_sub) if n_sub > 1 else pat.time_index
-            hits = scene.cast(org[ray_time], np.einsum("nij,nj->ni", rot[ray_time], pat.rays_s),
-                              range_max_m=cfg.range_max_m)
-            # beam axes (float64) and origins per pulse, for the points
-            dirs_w = np.einsum("nij,nj->ni", rot[pat.time_index], pat.directions_s)
-            origins_w = org[pat.time_index]
+            # One pose per distinct firing time (a column of a spinning LIDAR), indexed per pulse: no
+            # per-ray (N, 3, 3) gathers. Points and misses are placed from the same poses below.
+            rot = np.ascontiguousarray(w_from_s[:, :3, :3])
+            org = np.ascontiguousarray(w_from_s[:, :3, 3])
+            if is_rotation(rot):
+                rays = moving_unit_rays(pat.rays_s, pat.time_index, rot, org - scene.raw_offset_m)
+                hits = scene.cast_unit_rays(rays, range_max_m=cfg.range_max_m, raw_frame=True,
+                                            origins_box_w=(org.min(axis=0), org.max(axis=0)))
+            else:  # poses that are not rotations: Scene.cast normalises the directions
+                ray_time = np.tile(pat.time_index, n_sub) if n_sub > 1 else pat.time_index
+                hits = scene.cast(org[ray_time], np.einsum("nij,nj->ni", rot[ray_time], pat.rays_s),
+                                  range_max_m=cfg.range_max_m)
         else:
             rot, org = w_from_s[:3, :3], w_from_s[:3, 3]
-            origins_w = org  # one shared origin
             if is_rotation(rot):  # unit directions stay unit: build the float32 rays directly
                 rays = unit_rays(pat.rays_s, rot, org - scene.raw_offset_m)
                 hits = scene.cast_unit_rays(rays, range_max_m=cfg.range_max_m, origins_w=org, raw_frame=True)
@@ -462,8 +466,8 @@ class Lidar:
         # Points on the beam axis (sub-ray 0, ray index = pulse index) at the measured range.
         if frame == "world":
             if moving:
-                xyz = range_m[:, None] * dirs_w[echo_beam]
-                xyz += origins_w[echo_beam]
+                xyz = np.empty((len(echo_beam), 3))
+                _moving_beam_points_kernel(pat.directions_s, echo_beam, range_m, pat.time_index, rot, org, xyz)
             else:
                 xyz = np.empty((len(echo_beam), 3))
                 _beam_points_kernel(pat.directions_s, echo_beam, range_m, np.ascontiguousarray(rot),
@@ -492,7 +496,9 @@ class Lidar:
             returned[echo_beam] = True
             silent = np.flatnonzero(~returned)
             if moving:
-                misses = cfg.range_max_m * dirs_w[silent] + origins_w[silent]
+                misses = np.empty((len(silent), 3))
+                _moving_beam_points_kernel(pat.directions_s, silent, np.full(len(silent), float(cfg.range_max_m)),
+                                           pat.time_index, rot, org, misses)
             else:
                 misses = np.empty((len(silent), 3))
                 _beam_points_kernel(pat.directions_s, silent, np.full(len(silent), float(cfg.range_max_m)),
@@ -1001,6 +1007,19 @@ def _beam_points_kernel(dirs, beams, range_m, rot, origin, out, row0):  # pragma
         r = range_m[k]
         for i in range(3):
             out[row0 + k, i] = (d0 * rot[i, 0] + d1 * rot[i, 1] + d2 * rot[i, 2]) * r + origin[i]
+
+
+@numba.njit(cache=NUMBA_CACHE, nogil=True)
+def _moving_beam_points_kernel(dirs, beams, range_m, pose_index, rot, origin, out):  # pragma: no cover - compiled
+    """:func:`_beam_points_kernel` with a pose per pulse: ``out[k] = rot[p] @ dirs[b] * range_m[k] + origin[p]``
+    for ``b = beams[k]``, ``p = pose_index[b]``; ``rot`` (T, 3, 3), ``origin`` (T, 3)."""
+    for k in range(len(beams)):
+        b = beams[k]
+        p = pose_index[b]
+        d0, d1, d2 = dirs[b, 0], dirs[b, 1], dirs[b, 2]
+        r = range_m[k]
+        for i in range(3):
+            out[k, i] = (d0 * rot[p, i, 0] + d1 * rot[p, i, 1] + d2 * rot[p, i, 2]) * r + origin[p, i]
 
 
 @numba.njit(cache=NUMBA_CACHE, nogil=True)

@@ -997,11 +997,12 @@ def homogeneous(directions: np.ndarray) -> np.ndarray:
 
 
 def is_rotation(rotation: np.ndarray) -> bool:
-    """Whether a (3, 3) matrix is orthonormal to 1e-9, so that it keeps unit vectors unit."""
+    """Whether a (3, 3) matrix, or every matrix of a (T, 3, 3) stack, is orthonormal to 1e-9, so that
+    it keeps unit vectors unit."""
     r = np.asarray(rotation, np.float64)
-    if r.shape != (3, 3):
+    if r.shape[-2:] != (3, 3) or r.ndim not in (2, 3):
         return False
-    return bool(_is_rotation_kernel(np.ascontiguousarray(r)))
+    return all(_is_rotation_kernel(m) for m in np.ascontiguousarray(r).reshape(-1, 3, 3))
 
 
 @numba.njit(cache=NUMBA_CACHE, nogil=True)
@@ -1058,6 +1059,41 @@ def unit_rays(directions: np.ndarray, rotation: np.ndarray, origin: np.ndarray) 
     kernel(np.ascontiguousarray(d), np.ascontiguousarray(rotation, np.float64),
            np.ascontiguousarray(origin, np.float64), out)
     return out
+
+
+def moving_unit_rays(directions: np.ndarray, pose_index: np.ndarray, rotations: np.ndarray,
+                     origins: np.ndarray) -> np.ndarray:
+    """:func:`unit_rays` with a pose per ray: ray ``r`` uses pose ``pose_index[r % B]`` (B = len(pose_index)).
+
+    ``directions`` (R, 3) unit, sensor frame, R a multiple of B (sub-ray major, as a LIDAR pattern lays
+    its sub-rays out: ray ``s * B + b`` is sub-ray ``s`` of pulse ``b``); ``rotations`` (T, 3, 3)
+    orthonormal and ``origins`` (T, 3) of the T poses. Each ray is the bytes :func:`unit_rays` gives for
+    its pose, without the (R, 3, 3) gathers a per-ray ``einsum`` needs.
+    """
+    d = directions if getattr(directions, "dtype", None) == np.float32 else np.asarray(directions, np.float64)
+    pose_index = np.ascontiguousarray(pose_index, np.int64)
+    if len(pose_index) == 0 or len(d) % len(pose_index):
+        raise InputError(f"{len(d)} directions are not a whole number of {len(pose_index)} pulses")
+    out = np.empty((len(d), 6), np.float32)
+    _moving_rays_kernel(np.ascontiguousarray(d), pose_index, np.ascontiguousarray(rotations, np.float64),
+                        np.ascontiguousarray(origins, np.float64), out)
+    return out
+
+
+@numba.njit(cache=NUMBA_CACHE, nogil=True, parallel=True)
+def _moving_rays_kernel(dirs, pose_index, rot, origin, out):  # pragma: no cover - compiled
+    """Rays of :func:`moving_unit_rays`, blocks of 8,192 in parallel; the sums of :func:`_rays_kernel`."""
+    n, b = len(dirs), len(pose_index)
+    for q in numba.prange((n + 8191) // 8192):
+        for i in range(q * 8192, min(n, q * 8192 + 8192)):
+            k = pose_index[i % b]
+            d0, d1, d2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+            out[i, 0] = np.float32(origin[k, 0])
+            out[i, 1] = np.float32(origin[k, 1])
+            out[i, 2] = np.float32(origin[k, 2])
+            out[i, 3] = np.float32(d0 * rot[k, 0, 0] + d1 * rot[k, 0, 1] + d2 * rot[k, 0, 2] + 0.0)
+            out[i, 4] = np.float32(d0 * rot[k, 1, 0] + d1 * rot[k, 1, 1] + d2 * rot[k, 1, 2] + 0.0)
+            out[i, 5] = np.float32(d0 * rot[k, 2, 0] + d1 * rot[k, 2, 1] + d2 * rot[k, 2, 2] + 0.0)
 
 
 @numba.njit(cache=NUMBA_CACHE, nogil=True, parallel=True)
@@ -1458,7 +1494,8 @@ class Scene:
         origins, rays, box = self._rays(origins_w, directions_w)
         return self._cast(origins, rays, range_max_m, box)
 
-    def cast_unit_rays(self, rays_w, *, range_max_m=np.inf, origins_w=None, raw_frame: bool = False) -> Hits:
+    def cast_unit_rays(self, rays_w, *, range_max_m=np.inf, origins_w=None, origins_box_w=None,
+                       raw_frame: bool = False) -> Hits:
         """:meth:`cast` for rays a sensor has already built: the fast path, no per-ray checks.
 
         ``rays_w`` (N, 6) float32 C-contiguous ``[ox, oy, oz, dx, dy, dz]`` in world coordinates with
@@ -1467,7 +1504,9 @@ class Scene:
 
         ``origins_w``: the same origins in float64 world metres when the caller has them, (3,) for
         one shared origin or (N, 3); they give the tile query its box without a pass over the rays,
-        and ``point_w`` its full precision. ``raw_frame``: the origins in ``rays_w`` are already
+        and ``point_w`` its full precision. ``origins_box_w``: instead of ``origins_w``, the float64
+        ``(lo, hi)`` world corners of a box holding every origin (a moving sensor's path during a
+        scan), for the tile query. ``raw_frame``: the origins in ``rays_w`` are already
         shifted by :attr:`raw_offset_m` (as :meth:`raw_rays` gives them), which keeps float32
         precision in scenes far from the world origin; no copy is made.
         """
@@ -1478,7 +1517,9 @@ class Scene:
         rays = np.ascontiguousarray(rays)
         n = len(rays)
         origins = None
-        if origins_w is not None:
+        if origins_box_w is not None:
+            box = tuple(np.asarray(c, np.float64).reshape(3) for c in origins_box_w)
+        elif origins_w is not None:
             o = np.asarray(origins_w, np.float64)
             if o.shape == (3,):
                 box, origins = (o, o), o[None, :]  # one row: point_w broadcasts it

@@ -381,6 +381,27 @@ def test_motion_distortion_uses_the_pose_at_each_firing_time(room):
         np.testing.assert_allclose(cloud.xyz[i], at.xyz[j[0]], atol=1e-9)
 
 
+def test_moving_scan_with_divergence_is_each_columns_fixed_pose_scan(room):
+    """Every point of a scan along a moving, rolling pose (7 sub-rays, echoes) is the point the same
+    pulse gives in a scan held at that column's pose."""
+    cfg = dataclasses.replace(ideal(horizontal_resolution_deg=10.0, rate_hz=5.0, channels=4,
+                                    vertical_fov_deg=(-12.0, 12.0)), beam_divergence_mrad=3.0, subrays=7)
+
+    def moving(t):
+        return world_from_body(-2.0 + 3.0 * t, 0.5 - 1.0 * t, 0.2 + 0.5 * t, np.radians(60.0) * t,
+                               np.radians(5.0) * t, np.radians(20.0) * t)
+
+    lidar = Lidar(cfg)
+    cloud = lidar.scan(room, moving, t0_s=0.05, rng=RNG(0))
+    assert len(cloud) >= cfg.beams_per_scan
+    for t in np.unique(cloud.t_s):
+        held = lidar.scan(room, moving(0.05 + t), t0_s=0.05, rng=RNG(0))
+        here, there = cloud.t_s == t, held.t_s == t
+        np.testing.assert_array_equal(cloud.ring[here], held.ring[there])
+        np.testing.assert_allclose(cloud.xyz[here], held.xyz[there], atol=1e-6)
+        np.testing.assert_allclose(cloud.intensity[here], held.intensity[there], rtol=1e-5)
+
+
 def test_scalar_only_pose_function_is_called_per_time(room):
     calls = []
 

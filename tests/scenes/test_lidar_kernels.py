@@ -11,8 +11,10 @@ from uasim.scenes.lidar import (
     Lidar, LidarConfig, LidarRangeSensor, _column_sum_f32, _segment_sum_f32, _sum_rows,
 )
 from uasim.scenes.materials import Material
-from uasim.scenes.raycast import Hits, Scene, SceneMesh, _Active, _RawCast, homogeneous, rays_from_pose, unit_rays
+from uasim.scenes.raycast import (Hits, Scene, SceneMesh, _Active, _RawCast, homogeneous, moving_unit_rays,
+                                  rays_from_pose, unit_rays)
 from uasim.frames import rotation_from_ypr, world_from_body
+from uasim.errors import InputError
 
 
 def _spread(rng, shape):
@@ -148,3 +150,20 @@ def test_exact_sense_path_equals_full_scan():
     # with realism the sensor takes the full scan
     noisy = LidarRangeSensor(scene, dataclasses.replace(cfg, noise_stddev_m=0.01))
     assert not noisy._exact
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_moving_rays_are_unit_rays_of_each_pulses_pose(dtype):
+    rng = np.random.default_rng(5)
+    n_pulses, n_sub, n_poses = 1000, 7, 37
+    d = rng.normal(size=(n_sub * n_pulses, 3))
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(dtype)
+    pose_index = np.sort(rng.integers(0, n_poses, n_pulses))
+    rot = np.stack([rotation_from_ypr(*rng.uniform(-3, 3, 3)) for _ in range(n_poses)])
+    org = rng.uniform(-50, 50, (n_poses, 3))
+    got = moving_unit_rays(d, pose_index, rot, org)
+    for k in np.unique(pose_index):
+        rows = np.flatnonzero(pose_index[np.arange(len(d)) % n_pulses] == k)
+        assert got[rows].tobytes() == unit_rays(d[rows], rot[k], org[k]).tobytes()
+    with pytest.raises(InputError, match="not a whole number of 1000 pulses"):
+        moving_unit_rays(d[:-1], pose_index, rot, org)
