@@ -24,9 +24,22 @@ Realism, each off-able (noise 0, dropout 0, divergence 0, min intensity 0 -> one
 - Beam divergence: ``beam_divergence_mrad`` is the full angle at 1/e^2 of a Gaussian beam; the
   footprint is sampled by ``subrays`` rays on concentric rings (1, 7, 19, 37, 61 = 1 + 3k(k+1)) out
   to the 1/e^2 half angle, each carrying the pulse energy of its ring cell (Gaussian profile x cell
-  area, normalised to 1). Sub-ray hits within ``echo_separation_m`` of the previous (sorted by range)
-  merge into one echo (range = energy-weighted mean, label = the strongest sub-ray), as in
-  full-waveform simulators such as HELIOS++ (Winiwarter et al., Remote Sens. Environ. 269, 2022).
+  area, normalised to 1).
+- Echoes from the waveform, as full-waveform simulators and real receivers form them (HELIOS++:
+  Winiwarter et al., Remote Sens. Environ. 269, 112772, 2022). Each sub-ray that hits adds a
+  Gaussian pulse into the pulse's range waveform, centred at its range and weighted by its received
+  energy; the pulse's FWHM in range is ``c * pulse_length_ns / 2`` (two-way), its standard deviation
+  that over 2 sqrt(2 ln 2). The echoes are the waveform's peaks, more than one FWHM (the resolvable
+  distance, :attr:`LidarConfig.resolvable_m`) apart; the first minimum between two peaks is their
+  border, and each sub-ray belongs to the echo its range falls in. An echo's range is the
+  energy-weighted mean of its sub-rays' ranges (the centroid of its part of the waveform), its
+  intensity their summed energy (the waveform's integral over it), its labels those of its
+  strongest sub-ray. A surface seen at grazing incidence smears its sub-rays over a range of up to
+  metres: its waveform stays one broad peak, so it gives one echo, not several. Outside the span of
+  its sub-rays' ranges a waveform only falls, so sub-rays within two standard deviations (less than
+  the resolvable distance) always make one echo; such pulses (most) skip the waveform.
+- ``pulse_length_ns`` comes from the data sheet where it gives one; where it does not, the preset
+  says so and uses 5 ns (the default; HELIOS++ gives its RIEGL VZ-400 model 5 ns).
 - Intensity of an echo = sum over its sub-rays of ``energy * reflectance * |cos incidence| *
   min(1, (intensity_reference_range_m / r) ** 2)``, the incidence being that of the beam axis on the
   triangle a sub-ray hit (within the footprint the directions differ by at most half the divergence,
@@ -35,10 +48,16 @@ Realism, each off-able (noise 0, dropout 0, divergence 0, min intensity 0 -> one
   "Laser Radar Systems", 1992), normalised so a white (rho = 1) surface at normal incidence within
   the reference range returns 1.
 - Loss of weak returns: echoes with intensity below ``min_return_intensity`` are not detected. The
-  presets derive it from the datasheet's "range R at reflectivity rho": ``rho (r_ref / R) ** 2``.
+  presets give the data sheet's "range R at reflectivity rho" pairs (``rated_range_m``,
+  ``rated_reflectance``) with their source, and the threshold follows from the first:
+  ``rho (r_ref / R) ** 2`` (:func:`detection_threshold`), so a target of that reflectance at normal
+  incidence is detected up to R and not beyond. Further pairs test the model: for the Ouster OS1
+  (120 m at 80 %, 40 m at 10 %) they give thresholds 0.0056 and 0.0063, 12 % apart.
 - Returns: ``first``, ``last``, ``strongest`` or ``all`` (up to ``max_returns``, nearest first).
-  ``return_number`` is the echo's rank (1 = nearest) among the detected echoes of its pulse and
-  ``num_returns`` their count, as in LAS.
+  ``return_number`` and ``num_returns`` describe the points the output holds: a point's rank
+  (1 = nearest) among the kept points of its pulse, and their count. In ``all`` mode (below
+  ``max_returns``) that is every detected echo; ``first``, ``last`` and ``strongest`` keep one point,
+  numbered 1 of 1.
 - Dropout: each pulse is lost with probability ``dropout_rate``.
 - Range noise: Gaussian, ``noise_stddev_m``, along the beam (a negative range is clipped to 0).
 - Motion distortion: every point keeps its firing time; with a pose function of time the pose is
@@ -71,10 +90,12 @@ from uasim.config import check_choice, check_finite, check_positive, check_range
 from uasim.errors import InputError
 from uasim.frames import rotation_from_ypr
 
-__all__ = ["Lidar", "LidarConfig", "LidarRangeSensor", "PoseLike", "subray_offsets"]
+__all__ = ["Lidar", "LidarConfig", "LidarRangeSensor", "PoseLike", "detection_threshold", "subray_offsets"]
 
 PoseLike = np.ndarray | Callable[[Any], np.ndarray]
-_SUBRAY_COUNTS = (1, 7, 19, 37, 61)
+_SUBRAY_COUNTS = tuple(1 + 3 * k * (k + 1) for k in range(11))  # 1, 7, 19, ..., 331
+_C_M_PER_NS = 0.299792458  # speed of light, m/ns
+_FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))
 _RETURN_MODES = ("first", "last", "strongest", "all")
 
 
@@ -124,13 +145,17 @@ class LidarConfig:
     # realism
     noise_stddev_m: float = 0.0
     dropout_rate: float = 0.0
-    min_return_intensity: float = 0.0
+    min_return_intensity: float | None = None
+    # Detection calibrated from the data sheet: "range R at reflectance rho" pairs. The first sets
+    # min_return_intensity when that is not given (a given one wins); further pairs document the sheet.
+    rated_range_m: tuple[float, ...] = ()
+    rated_reflectance: tuple[float, ...] = ()
     intensity_reference_range_m: float = 10.0
     beam_divergence_mrad: float = 0.0
     subrays: int = 7
     returns: Literal["first", "last", "strongest", "all"] = "strongest"
     max_returns: int = 2
-    echo_separation_m: float = 0.5
+    pulse_length_ns: float = 5.0
     # vehicle integration
     mount_xyz_m: tuple[float, ...] = (0.0, 0.0, 0.0)
     mount_rpy_deg: tuple[float, ...] = (0.0, 0.0, 0.0)
@@ -169,8 +194,19 @@ class LidarConfig:
                 f"got {self.horizontal_resolution_deg!r}"
             )
         for name in ("horizontal_resolution_deg", "rate_hz", "range_max_m", "points_per_s",
-                     "intensity_reference_range_m", "echo_separation_m"):
+                     "intensity_reference_range_m"):
             set_(name, check_positive(name, getattr(self, name)))
+        rated_r = tuple(check_positive(f"rated_range_m[{i}]", v) for i, v in enumerate(self.rated_range_m))
+        rated_rho = tuple(check_range(f"rated_reflectance[{i}]", v, 0.0, 1.0, lo_open=True)
+                          for i, v in enumerate(self.rated_reflectance))
+        if len(rated_r) != len(rated_rho):
+            raise InputError(f"rated_range_m and rated_reflectance must be pairs: got {len(rated_r)} ranges and "
+                             f"{len(rated_rho)} reflectances")
+        set_("rated_range_m", rated_r)
+        set_("rated_reflectance", rated_rho)
+        if self.min_return_intensity is None:
+            ref_m = check_positive("intensity_reference_range_m", self.intensity_reference_range_m)
+            set_("min_return_intensity", detection_threshold(rated_r[0], rated_rho[0], ref_m) if rated_r else 0.0)
         for name in ("range_min_m", "noise_stddev_m", "min_return_intensity", "beam_divergence_mrad",
                      "mass_kg", "power_w"):
             set_(name, check_positive(name, getattr(self, name), allow_zero=True))
@@ -183,6 +219,7 @@ class LidarConfig:
             raise InputError(f"subrays must be one of {', '.join(map(str, _SUBRAY_COUNTS))}, got {self.subrays!r}")
         check_choice("returns", self.returns, _RETURN_MODES)
         _check_int("max_returns", self.max_returns, 1, 15)
+        set_("pulse_length_ns", check_range("pulse_length_ns", self.pulse_length_ns, 0.1, 100.0))
         freqs = _check_vector("rosette_frequencies_hz", self.rosette_frequencies_hz, 2)
         if self.pattern == "rosette" and (0.0 in freqs or freqs[0] == freqs[1]):
             raise InputError(f"rosette_frequencies_hz must be two different non-zero numbers, got {self.rosette_frequencies_hz!r}")
@@ -216,6 +253,16 @@ class LidarConfig:
         return -0.5 * fov + np.arange(n) * res
 
     @property
+    def pulse_sigma_m(self) -> float:
+        """Standard deviation in range (m) of the Gaussian pulse: FWHM c * pulse_length / 2 (two-way)."""
+        return _C_M_PER_NS * self.pulse_length_ns / 2.0 / _FWHM_PER_SIGMA
+
+    @property
+    def resolvable_m(self) -> float:
+        """Range separation (m) below which two echoes of one pulse merge: the pulse's FWHM in range."""
+        return _C_M_PER_NS * self.pulse_length_ns / 2.0
+
+    @property
     def beams_per_scan(self) -> int:
         """Pulses per scan: azimuths x channels (spinning) or ``points_per_s / rate_hz`` (rosette)."""
         if self.pattern == "rosette":
@@ -245,6 +292,18 @@ class LidarConfig:
         return out
 
 
+def detection_threshold(range_m: float, reflectance: float, reference_range_m: float) -> float:
+    """The ``min_return_intensity`` at which a Lambertian target of ``reflectance`` at normal incidence
+    is detected out to ``range_m`` and no farther: its echo intensity there,
+    ``reflectance * min(1, (reference_range_m / range_m) ** 2)`` (see the module docstring)."""
+    return float(reflectance * min(1.0, (reference_range_m / range_m) ** 2))
+
+
+def _ring_count(subrays: int) -> int:
+    """Rings K of a sub-ray layout of 1 + 3 K (K + 1) rays."""
+    return int(round((-3 + math.sqrt(9 + 12 * (subrays - 1))) / 6))
+
+
 def subray_offsets(beam_divergence_mrad: float, subrays: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-ray layout in a divergence cone: ``(alpha_rad, beta_rad, energy)``, each (S,).
 
@@ -255,7 +314,7 @@ def subray_offsets(beam_divergence_mrad: float, subrays: int) -> tuple[np.ndarra
     """
     if beam_divergence_mrad <= 0 or subrays == 1:
         return np.zeros(1), np.zeros(1), np.ones(1)
-    rings = int(round((-3 + math.sqrt(9 + 12 * (subrays - 1))) / 6))
+    rings = _ring_count(subrays)
     half_rad = 0.5e-3 * beam_divergence_mrad
     k = np.repeat(np.arange(1, rings + 1), 6 * np.arange(1, rings + 1))
     m = np.concatenate([np.arange(6 * j) for j in range(1, rings + 1)])
@@ -265,6 +324,15 @@ def subray_offsets(beam_divergence_mrad: float, subrays: int) -> tuple[np.ndarra
     area = np.concatenate([[np.pi / 4], np.full(len(k), np.pi / 3)])
     energy = area * np.exp(-2.0 * (alpha / half_rad) ** 2)
     return alpha, beta, energy / energy.sum()
+
+
+def subray_cell_rad(beam_divergence_mrad: float, subrays: int) -> float:
+    """Angular size (rad) of the footprint cell each sub-ray of :func:`subray_offsets` stands for: the
+    ring spacing (the centre cell is a disc of that diameter); 0 for a single ray."""
+    if beam_divergence_mrad <= 0 or subrays == 1:
+        return 0.0
+    rings = _ring_count(subrays)
+    return 0.5e-3 * beam_divergence_mrad / rings
 
 
 def _perpendicular_basis(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -309,6 +377,7 @@ class Lidar:
         self.config = config
         self._body_from_sensor = config.body_from_sensor()
         self._rosette_cache: tuple[float, _Pattern] | None = None
+        self._cell_rad = subray_cell_rad(config.beam_divergence_mrad, config.subrays)
 
     # patterns -----------------------------------------------------------------------------------
     def pattern(self, t0_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -528,10 +597,10 @@ class Lidar:
         else:
             rank, count, group, starts = _ranks(echo_beam)
             keep = self._select(echo_energy, rank, count, group, starts)
-            if keep is not None:
+            if keep is not None:  # numbered among the points kept, which are what the output holds
                 echo_ray, echo_beam, echo_range, echo_energy = (
                     echo_ray[keep], echo_beam[keep], echo_range[keep], echo_energy[keep])
-                rank, count = rank[keep], count[keep]
+                rank, count = _ranks(echo_beam)[:2]
         return echo_ray, echo_beam, echo_range, echo_energy, rank, count
 
     def _returns_fused(self, hits, n_beams, energy):
@@ -547,15 +616,17 @@ class Lidar:
             c(raw.primitive_ids, np.uint32), c(raw.normals, np.float32), c(raw.rays, np.float32),
             np.asarray(tables.reflectance, np.float32), np.asarray(tables.instance, np.int64),
             np.asarray(tables.class_id, np.int32), np.asarray(energy, np.float32), n_beams,
-            np.float32(cfg.intensity_reference_range_m), np.float32(cfg.echo_separation_m),
+            np.float32(cfg.intensity_reference_range_m), cfg.pulse_sigma_m, self._cell_rad, cfg.resolvable_m,
             np.float32(cfg.min_return_intensity), _MODE_CODES[cfg.returns], cfg.max_returns)
 
-    def _energy(self, hits, range_m: np.ndarray, subray_energy=None, n_beams: int | None = None) -> np.ndarray:
+    def _energy(self, hits, range_m: np.ndarray, subray_energy=None, n_beams: int | None = None,
+                cos_out: list | None = None) -> np.ndarray:
         """float32 received energy of every ray of ``hits`` at ranges ``range_m`` (N,).
 
         ``reflectance * |cos incidence| * min(1, (r_ref / r) ** 2) [* sub-ray energy]`` (module doc);
         0 for a miss (its reflectance and cosine are 0, its range inf). With ``n_beams`` (all the
         sub-rays of a cast, sub-ray-major) the incidence is the beam axis's: rays ``[:n_beams]``.
+        ``cos_out``, a list, receives the float32 |cos incidence| of every ray.
         """
         ref = np.float32(self.config.intensity_reference_range_m)
         with np.errstate(divide="ignore"):
@@ -565,9 +636,13 @@ class Lidar:
         if n_beams is not None and raw is not None:
             axes = np.tile(raw.rays[:n_beams, 3:], (len(range_m) // n_beams, 1))
             e = hits.reflectance
-            e *= np.abs(np.einsum("ij,ij->i", raw.normals, axes))  # n0 a0 + n1 a1 + n2 a2, in this order
+            cos = np.abs(np.einsum("ij,ij->i", raw.normals, axes))  # n0 a0 + n1 a1 + n2 a2, in this order
+            e *= cos
         else:
             e = hits.lambertian_return
+            cos = np.abs(hits.cos_incidence)
+        if cos_out is not None:
+            cos_out.append(cos)
         e *= gain
         if subray_energy is not None:
             e *= subray_energy
@@ -576,17 +651,20 @@ class Lidar:
     def _echoes(self, hits, valid, n_beams, ray_energy):
         """Group the sub-ray hits of each pulse into echoes (vectorised over pulses).
 
-        Sub-rays sorted by range start a new echo where the gap to the previous one is at least
-        ``echo_separation_m``. Returns per echo, in (pulse, range) order: the index of its strongest
-        sub-ray, its pulse, its range (energy-weighted mean; the nearest sub-ray's if the echo carries
-        no energy) and its energy. Pulses whose hits all lie within the separation (most of them)
-        take a sort-free path: sums over the sub-rays of every pulse, then a gather of those pulses.
+        A pulse's echoes are the peaks of its waveform (:func:`_waveform_regions`). Returns per echo,
+        in (pulse, range) order: the index of its strongest sub-ray, its pulse, its range
+        (energy-weighted mean of its sub-rays; the nearest sub-ray's if the echo carries no energy) and
+        its energy. Pulses whose hits all lie within two pulse sigmas (most of them), whose waveform
+        has one peak, take a sort-free path: sums over the sub-rays of every pulse, then a gather.
         """
+        cfg = self.config
         n_sub = len(ray_energy) // n_beams
-        sep = np.float32(self.config.echo_separation_m)
+        sep = np.float32(2.0 * cfg.pulse_sigma_m)
         # (S, B) layout: row s holds sub-ray s of every pulse, so reductions run across pulses.
         t = hits.t_m if self.config.range_min_m <= 0 else np.where(valid, hits.t_m, np.float32(np.inf))
-        e = self._energy(hits, t, ray_energy, n_beams)  # 0 where t = inf
+        cos = []
+        e = self._energy(hits, t, ray_energy, n_beams, cos_out=cos)  # 0 where t = inf
+        cos = cos[0]
         r2 = t.reshape(n_sub, n_beams)  # inf where no valid hit
         e2 = e.reshape(n_sub, n_beams)
         hit2 = valid.reshape(n_sub, n_beams)
@@ -610,14 +688,20 @@ class Lidar:
         if len(many) == 0:
             return strong1, one, range1, energy1
 
-        # Pulses with hits spread over more than the separation: sort, split at gaps, reduce.
+        # Pulses with hits spread wider: sort, split at the waveform's minima, reduce.
         order = np.argsort(r2[:, many].T, axis=1, kind="stable")  # (M, S); equal ranges keep sub-ray order
         ray = order * n_beams + many[:, None]  # index of the k-th nearest sub-ray of each pulse
         rs = t.take(ray)
-        new = np.empty(rs.shape, bool)
-        new[:, 0] = True
-        with np.errstate(invalid="ignore"):  # inf - inf past the last hit of a pulse
-            np.greater_equal(rs[:, 1:] - rs[:, :-1], sep, out=new[:, 1:])
+        es = e.take(ray)
+        cs = cos.take(ray)
+        new = np.zeros(rs.shape, bool)
+        wave, region = np.empty(WAVEFORM_BINS), np.empty(n_sub + 1, np.int64)
+        for j in range(len(many)):  # few pulses (edges); the reference path only
+            m = int(np.count_nonzero(rs[j] < np.inf))
+            n_regions = _waveform_regions(rs[j, :m].astype(np.float64), es[j, :m].astype(np.float64),
+                                          cs[j, :m].astype(np.float64), m, cfg.pulse_sigma_m, self._cell_rad,
+                                          cfg.resolvable_m, wave, region)
+            new[j, region[:n_regions]] = True
         ok = np.flatnonzero(rs.ravel() < np.inf)
         new = new.ravel()[ok]
         ray = ray.ravel()[ok]
@@ -823,9 +907,102 @@ def _segment_sum_f32(a, start, n):  # pragma: no cover - compiled
     return a[start] + _pairwise_f32(a, start + 1, n - 1)
 
 
+WAVEFORM_BINS = 8192  # most range bins of one pulse's waveform (bins widen for pulses spread further)
+
+
+@numba.njit(cache=NUMBA_CACHE, nogil=True, error_model="numpy")
+def _waveform_regions(rs, es, cs, m, sigma, cell_rad, res, wave, starts):  # pragma: no cover - compiled
+    """Split the ``m`` range-sorted sub-ray returns of one pulse into echoes by its waveform.
+
+    ``rs`` ranges (m, sorted), ``es`` received energies, ``cs`` |cos incidence|. The waveform is the
+    sum of one Gaussian per sub-ray, weighted by its energy: the pulse (standard deviation ``sigma``,
+    m) widened by the spread of ranges over the sub-ray's footprint cell, ``W = r * cell_rad *
+    tan(theta)``, with a standard deviation of ``W / 2``, so that a few sub-rays stand for a
+    continuous surface: Gaussians of that width spaced W apart add up flat (0.7 % ripple), as the
+    abutting cells do, where the cells' own standard deviation ``W / sqrt(12)`` would leave a 19 %
+    ripple, enough to split a grazing surface into false echoes. It is
+    sampled every ``sigma / 4`` (wider when the pulse spreads over more than ``WAVEFORM_BINS`` bins)
+    and each Gaussian cut at 4 of its sigmas. A bin is a peak when it carries energy and is the first maximum within ``res`` (the
+    resolvable distance) on either side, so peaks lie more than ``res`` apart. The echoes' borders
+    are the first minima of the waveform between neighbouring peaks; each sub-ray belongs to the
+    echo its range falls in. Writes the index (into the sorted returns) where each echo starts to
+    ``starts`` and returns their number (1 when no sub-ray carries energy).
+    """
+    starts[0] = 0
+    widest = sigma
+    for k in range(m):  # each sub-ray's sigma, kept in cs (cs is a scratch copy)
+        c = cs[k]
+        if c < 0.01:
+            c = 0.01
+        tan_inc = math.sqrt(max(0.0, 1.0 - c * c)) / c
+        width = rs[k] * cell_rad * tan_inc
+        cs[k] = math.sqrt(sigma * sigma + width * width / 4.0)
+        if cs[k] > widest:
+            widest = cs[k]
+    lo = rs[0] - 4.0 * widest
+    span = rs[m - 1] + 4.0 * widest - lo
+    h = sigma / 4.0
+    if span / h > len(wave) - 1:
+        h = span / (len(wave) - 1)
+    nb = int(span / h) + 1
+    if nb > len(wave):
+        nb = len(wave)
+    for i in range(nb):
+        wave[i] = 0.0
+    for k in range(m):
+        e = es[k]
+        if e <= 0.0:
+            continue
+        sk = cs[k]
+        reach = 4.0 * sk / h
+        c = (rs[k] - lo) / h
+        i0 = int(c - reach)
+        i1 = int(c + reach) + 1
+        if i0 < 0:
+            i0 = 0
+        if i1 > nb - 1:
+            i1 = nb - 1
+        for i in range(i0, i1 + 1):
+            x = (i - c) * h / sk
+            wave[i] += e / sk * math.exp(-0.5 * x * x)
+    win = int(math.ceil(res / h))
+    n_regions = 1
+    prev = -1
+    k = 0
+    for i in range(nb):
+        w = wave[i]
+        if w <= 0.0:
+            continue
+        peak = True
+        for j in range(max(0, i - win), i):
+            if wave[j] >= w:
+                peak = False
+                break
+        if peak:
+            for j in range(i + 1, min(nb, i + win + 1)):
+                if wave[j] > w:
+                    peak = False
+                    break
+        if not peak:
+            continue
+        if prev >= 0:  # the border: the first minimum between the previous peak and this one
+            v = prev
+            for j in range(prev + 1, i + 1):
+                if wave[j] < wave[v]:
+                    v = j
+            border = lo + v * h
+            while k < m and rs[k] <= border:
+                k += 1
+            if k < m and k > starts[n_regions - 1]:  # the current echo holds sub-rays: start the next
+                starts[n_regions] = k
+                n_regions += 1
+        prev = i
+    return n_regions
+
+
 @numba.njit(cache=NUMBA_CACHE, nogil=True, error_model="numpy")
 def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, inst_tab, cls_tab, sub_energy,
-                    n_beams, ref_m, sep_m, min_intensity, mode, max_returns):  # pragma: no cover
+                    n_beams, ref_m, sigma_m, cell_rad, res_m, min_intensity, mode, max_returns):  # pragma: no cover
     """Echoes of every pulse from one cast's Open3D answer, detected and selected.
 
     ``t_raw``: Open3D's float32 ``t_hit`` (inf on a miss); a sub-ray counts where ``range_min <= t <=
@@ -853,6 +1030,13 @@ def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, 
     wrs = np.empty(n_sub, np.float32)
     e_ray = np.empty(n_sub, np.int64)  # per echo of the pulse
     e_range = np.empty(n_sub, np.float32)
+    rs_sorted = np.empty(n_sub, np.float64)  # sorted ranges, energies and |cos|, for the waveform
+    es_sorted = np.empty(n_sub, np.float64)
+    cs_sorted = np.empty(n_sub, np.float64)
+    cv = np.empty(n_sub, np.float32)  # |cos incidence| of each sub-ray
+    region = np.empty(n_sub + 1, np.int64)
+    wave = np.empty(WAVEFORM_BINS, np.float64)
+    single_span = np.float32(2.0 * sigma_m)
     e_energy = np.empty(n_sub, np.float32)
     inf = np.float32(np.inf)
     one_f = np.float32(1.0)
@@ -884,6 +1068,7 @@ def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, 
             if gain > one_f:
                 gain = one_f
             e = refl_tab[tri] * abs(dot)
+            cv[s] = abs(dot)
             e = e * gain
             if n_sub > 1:
                 e = e * sub_energy[s]
@@ -903,7 +1088,7 @@ def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, 
             e_range[0] = tv[0]
             e_energy[0] = ev[0]
             n_echo = 1
-        elif far - near < sep_m:  # one echo: sums over the sub-rays
+        elif far - near < single_span:  # within 2 sigma the waveform has one peak: sums over the sub-rays
             energy = _column_sum_f32(ev, n_sub)
             wsum = _column_sum_f32(wv, n_sub)
             best = 0
@@ -923,7 +1108,7 @@ def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, 
             e_ray[0] = best * n_beams + b
             e_energy[0] = energy
             n_echo = 1
-        else:  # hits spread over more than the separation: sort (stable), split at gaps
+        else:  # hits spread wider: sort (stable), split where the waveform has its minima
             m = 0
             for s in range(n_sub):
                 if tv[s] < inf:
@@ -937,21 +1122,26 @@ def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, 
                 s = order[k]
                 ers[k] = ev[s]
                 wrs[k] = ev[s] * tv[s]
+                rs_sorted[k] = tv[s]
+                es_sorted[k] = ev[s]
+                cs_sorted[k] = cv[s]
+            n_regions = _waveform_regions(rs_sorted, es_sorted, cs_sorted, m, sigma_m, cell_rad, res_m, wave, region)
+            region[n_regions] = m
             g0 = 0
-            for k in range(1, m + 1):
-                if k == m or tv[order[k]] - tv[order[k - 1]] >= sep_m:
-                    n_g = k - g0
-                    energy = _segment_sum_f32(ers, g0, n_g)
-                    wsum = _segment_sum_f32(wrs, g0, n_g)
-                    best = g0
-                    for q in range(g0 + 1, k):
-                        if ers[q] > ers[best]:
-                            best = q
-                    e_ray[n_echo] = order[best] * n_beams + b
-                    e_range[n_echo] = wsum / energy if energy > zero_f else tv[order[g0]]
-                    e_energy[n_echo] = energy
-                    n_echo += 1
-                    g0 = k
+            for q_region in range(n_regions):
+                k = region[q_region + 1]
+                n_g = k - g0
+                energy = _segment_sum_f32(ers, g0, n_g)
+                wsum = _segment_sum_f32(wrs, g0, n_g)
+                best = g0
+                for q in range(g0 + 1, k):
+                    if ers[q] > ers[best]:
+                        best = q
+                e_ray[n_echo] = order[best] * n_beams + b
+                e_range[n_echo] = wsum / energy if energy > zero_f else tv[order[g0]]
+                e_energy[n_echo] = energy
+                n_echo += 1
+                g0 = k
         # detection, then the return mode
         count = 0
         for q in range(n_echo):
@@ -976,13 +1166,13 @@ def _returns_kernel(t_raw, range_min, range_max, prim, normals, rays, refl_tab, 
                 lo, hi = best, best + 1
             elif count > max_returns:  # all, up to max_returns
                 hi = max_returns
-        for q in range(lo, hi):
+        for q in range(lo, hi):  # numbered among the points kept, which are what the output holds
             out_ray[n_out] = e_ray[q]
             out_beam[n_out] = b
             out_range[n_out] = e_range[q]
             out_energy[n_out] = e_energy[q]
-            out_rank[n_out] = q
-            out_count[n_out] = count
+            out_rank[n_out] = q - lo
+            out_count[n_out] = hi - lo
             n_out += 1
     ray = out_ray[:n_out]
     inst = np.empty(n_out, inst_tab.dtype)

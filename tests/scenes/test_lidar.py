@@ -71,7 +71,7 @@ RNG = np.random.default_rng
         ("rate_hz", 0, "rate_hz must be > 0"),
         ("dropout_rate", 1.0, "dropout_rate must satisfy 0.0 <= dropout_rate < 1.0"),
         ("noise_stddev_m", -0.1, "noise_stddev_m must be >= 0"),
-        ("subrays", 8, "subrays must be one of 1, 7, 19, 37, 61, got 8"),
+        ("subrays", 8, "subrays must be one of 1, 7, 19, 37, 61, 91, .*, 331, got 8"),
         ("returns", "second", "unknown returns 'second'; choose one of: first, last, strongest, all"),
         ("pattern", "zigzag", "unknown pattern 'zigzag'"),
         ("range_min_m", 200.0, r"range_min_m must be < range_max_m \(30.0\), got 200.0"),
@@ -329,7 +329,7 @@ def test_divergence_gives_two_returns_at_a_trunk_edge():
                                box_mesh([15.0, -20.0, -3.0], [16.0, 20.0, 3.0], 6, "building")])
     edge_deg = np.degrees(np.arcsin(radius / 8.0))
     cfg = ideal(horizontal_fov_deg=2.0, horizontal_resolution_deg=0.01, beam_divergence_mrad=10.0, subrays=19,
-                returns="all", max_returns=4, echo_separation_m=0.5,
+                returns="all", max_returns=4, pulse_length_ns=3.0,
                 mount_rpy_deg=(0.0, 0.0, edge_deg))
     cloud = Lidar(cfg).scan(scene, np.eye(4), rng=RNG(0))
     two = cloud.num_returns == 2
@@ -340,13 +340,16 @@ def test_divergence_gives_two_returns_at_a_trunk_edge():
     assert np.all(cloud.range_m[first] < 9.0) and np.all(cloud.range_m[second] > 14.9)
     # the pulse energy splits between the echoes: together at most what the wall alone returns
     assert np.all(cloud.intensity[first] + cloud.intensity[second] <= 0.6 * (10.0 / 15.0) ** 2 + 1e-6)
-    # single-return modes keep one echo of each such pulse
+    # single-return modes keep one echo of each such pulse, numbered 1 of 1: what the output holds
+    split = set(zip(cloud.t_s[first].tolist(), cloud.ring[first].tolist()))
     for mode, inst in (("first", 5), ("last", 6)):
         one = Lidar(dataclasses.replace(cfg, returns=mode)).scan(scene, np.eye(4), rng=RNG(0))
-        sel = one.num_returns == 2
-        assert sel.sum() == first.sum() and set(one.instance_id[sel].tolist()) == {inst}
+        sel = np.array([(t, r) in split for t, r in zip(one.t_s.tolist(), one.ring.tolist())])
+        assert sel.sum() == len(split) and set(one.instance_id[sel].tolist()) == {inst}
+        assert np.all(one.return_number == 1) and np.all(one.num_returns == 1)
     strong = Lidar(dataclasses.replace(cfg, returns="strongest")).scan(scene, np.eye(4), rng=RNG(0))
     assert len(strong) == len(cloud) - second.sum()
+    assert np.all(strong.return_number == 1) and np.all(strong.num_returns == 1)
 
 
 def test_divergence_on_a_flat_wall_is_one_echo_at_the_true_range():

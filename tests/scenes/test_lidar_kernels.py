@@ -100,7 +100,7 @@ def _random_hits(rng, n_beams, n_sub, range_max_m, n_tri=50):
     dict(beam_divergence_mrad=3.0, subrays=7),
     dict(beam_divergence_mrad=3.0, subrays=7, returns="all", max_returns=3, min_return_intensity=0.01),
     dict(beam_divergence_mrad=3.0, subrays=7, returns="first", range_min_m=5.0),
-    dict(beam_divergence_mrad=3.0, subrays=7, returns="last", echo_separation_m=0.05),
+    dict(beam_divergence_mrad=3.0, subrays=7, returns="last", pulse_length_ns=0.3),
     dict(beam_divergence_mrad=9.0, subrays=19, returns="strongest", min_return_intensity=0.002),
     dict(beam_divergence_mrad=9.0, subrays=61, returns="all", max_returns=15),
     # 7,200 pulses: several of the kernel's parallel chunks, compacted in pulse order
@@ -119,7 +119,7 @@ def test_returns_kernel_equals_numpy(case):
     got = lidar._returns_fused(hits, n_beams, pat.energy)
     assert len(ref[0]) > 100
     if n_sub > 1:
-        assert (ref[5] > 1).any() or case.get("returns") in ("first", "strongest", "last")
+        assert (ref[5] > 1).any() or cfg.returns in ("first", "strongest", "last")
     for a, b in zip(ref, got[:6]):
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
     labels = hits.take(ref[0])
