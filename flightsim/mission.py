@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uasim.config import check_finite, check_positive, from_mapping, load_toml
+from uasim.config import check_finite, check_inside_bounds, check_positive, from_mapping, load_toml
 from uasim.errors import InputError
 
 __all__ = ["ALTITUDE_MARGIN_M", "MISSION_DIR", "Mission", "SurveyConfig", "default_mission", "lawnmower", "list_missions", "load_mission"]
@@ -189,16 +189,8 @@ class Mission:
         ``bounds_m`` is ``(xmin, ymin, xmax, ymax)`` or ``(xmin, ymin, zmin, xmax, ymax, zmax)``
         in metres; only x and y are checked (flying above the scene's top is allowed).
         """
-        b = np.asarray(bounds_m, dtype=float).reshape(-1)
-        if b.size == 6:
-            b = b[[0, 1, 3, 4]]
-        if b.size != 4 or not np.all(np.isfinite(b)):
-            raise InputError(f"bounds_m must be (xmin, ymin, xmax, ymax) in metres, got {bounds_m!r}")
-        xmin, ymin, xmax, ymax = b.tolist()
-        shown = f"[{xmin:g}, {ymin:g}, {xmax:g}, {ymax:g}] (xmin, ymin, xmax, ymax in m)"
-        for label, (x, y, z) in self._labelled_points():
-            if not (xmin <= x <= xmax and ymin <= y <= ymax):
-                raise InputError(f"{label} ({x!r}, {y!r}, {z!r}) is outside the scene bounds {shown}")
+        labelled = self._labelled_points()
+        check_inside_bounds([p for _, p in labelled], bounds_m, lambda i: labelled[i][0])
 
 
 def _is_numeric_seq(value) -> bool:

@@ -9,12 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from uasim.config import check_choice, check_positive, check_range, from_mapping, load_toml
+from uasim.config import check_choice, check_positive, check_range, check_seed, from_mapping, load_toml
 from uasim.errors import InputError
 
-__all__ = ["Forest", "ForestConfig", "TreeTable", "forest_config_from_file", "generate_forest"]
+__all__ = ["DENSITY_RANGE_PER_M2", "Forest", "ForestConfig", "TreeTable", "forest_config_from_file", "generate_forest"]
 
 _PROCESSES = ("cells", "poisson", "thomas", "matern-hardcore")
+# Densities a forest may have, trees/m^2: from a tree per 10 ha to a tree per square metre.
+DENSITY_RANGE_PER_M2 = (1e-5, 1.0)
 
 
 @dataclass(frozen=True)
@@ -22,7 +24,8 @@ class ForestConfig:
     """Everything that defines a generated forest. The region is centred on the origin.
 
     size_m: (width east-west, depth north-south) of the region, metres.
-    density_per_m2: mean tree density lambda, trees/m^2 (the paper: 1e-5 to 1e-2, default 1e-3).
+    density_per_m2: mean tree density lambda, trees/m^2, from 1e-5 (a tree per 10 ha) to 1 (a tree per
+        square metre); the paper spans 1e-5 to 1e-2, default 1e-3.
     process: point process, one of cells (the paper's), poisson, thomas, matern-hardcore.
     species: tree species, assigned to trees uniformly at random.
     seed: root seed; every random stream of the generator is spawned from it.
@@ -58,7 +61,7 @@ class ForestConfig:
         object.__setattr__(
             self, "size_m", (check_positive("size_m width", self.size_m[0]), check_positive("size_m depth", self.size_m[1]))
         )
-        check_positive("density_per_m2", self.density_per_m2)
+        object.__setattr__(self, "density_per_m2", check_range("density_per_m2", self.density_per_m2, *DENSITY_RANGE_PER_M2))
         check_choice("process", self.process, _PROCESSES)
         species = tuple(self.species)
         if not species:
@@ -66,8 +69,7 @@ class ForestConfig:
         for name in species:
             get_species(name)
         object.__setattr__(self, "species", species)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise InputError(f"seed must be an integer >= 0, got {self.seed!r}")
+        object.__setattr__(self, "seed", check_seed("seed", self.seed))
         for name in ("cell_size_m", "children_per_parent", "cluster_sigma_m", "min_distance_m",
                      "terrain_feature_m", "terrain_resolution_m"):
             check_positive(name, getattr(self, name))

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from uasim.scenes.pointcloud_io import FORMATS, write_point_cloud
-from uasim.config import check_choice, check_positive
+from uasim.config import check_choice, check_positive, check_seed
 from uasim.errors import InputError
 from uasim.fileio import atomic_dir
 from uasim.frames import world_from_body
@@ -193,8 +193,7 @@ def render(
         raise InputError("times_s must increase strictly")
     formats = _check_formats(formats)
     check_choice("--frame", frame, ("world", "sensor"))
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise InputError(f"--seed must be an integer >= 0, got {seed!r}")
+    seed = check_seed("--seed", seed)
     configs = _check_sensors(sensors)
 
     from uasim.scenes.loading import load_scene

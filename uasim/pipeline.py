@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from uasim import __version__
+from uasim.config import MAX_SEED, check_seed
 from uasim.errors import InputError
 
 __all__ = [
@@ -50,8 +51,6 @@ __all__ = [
 DEFAULT_SENSORS = ("mems-imu", "generic-2d", "mv-global-shutter")
 NAV_TYPES = ("imu", "gnss", "oracle")  # flightsim's own sensor types
 CAMERA_TYPES = ("camera", "depth_camera")
-# Seeds are stored as signed 64-bit integers (USD customLayerData, Parquet): 0 <= seed < 2**63.
-MAX_SEED = 2**63 - 1
 
 
 def default_fly_forest(seed: int = 0):
@@ -70,12 +69,6 @@ def default_fly_mission():
     return load_mission("default")
 
 
-def _check_seed(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= int(value) <= MAX_SEED:
-        raise InputError(f"{name} must be an integer with 0 <= {name} < 2**63, got {value!r}")
-    return int(value)
-
-
 def derive_seed(seq: np.random.SeedSequence) -> int:
     """A 63-bit integer seed drawn from ``seq`` (so it fits a signed 64-bit field)."""
     return int(seq.generate_state(1, np.uint64)[0] >> np.uint64(1))
@@ -83,7 +76,7 @@ def derive_seed(seq: np.random.SeedSequence) -> int:
 
 def seed_streams(seed: int) -> tuple[int, int]:
     """(forest_seed, noise_seed) that the run seed ``seed`` flies when neither is given."""
-    forest_child, noise_child = np.random.SeedSequence(_check_seed("seed", seed)).spawn(2)
+    forest_child, noise_child = np.random.SeedSequence(check_seed("seed", seed)).spawn(2)
     return derive_seed(forest_child), derive_seed(noise_child)
 
 
@@ -91,11 +84,11 @@ def _set_seeds(config, seed, forest_seed, noise_seed, forest) -> None:
     """Check and set a FlyConfig's seeds and what they resolve to: ``forest_config`` (``forest``, a
     ForestConfig or None for a scene, with its seed), ``forest_seed_used`` and ``noise_seed_used``."""
     set_ = lambda k, v: object.__setattr__(config, k, v)  # noqa: E731 (frozen dataclass)
-    seed = _check_seed("seed", seed)
+    seed = check_seed("seed", seed)
     forest_default, noise_default = seed_streams(seed)
     set_("seed", seed)
-    set_("forest_seed", None if forest_seed is None else _check_seed("forest_seed", forest_seed))
-    set_("noise_seed", None if noise_seed is None else _check_seed("noise_seed", noise_seed))
+    set_("forest_seed", None if forest_seed is None else check_seed("forest_seed", forest_seed))
+    set_("noise_seed", None if noise_seed is None else check_seed("noise_seed", noise_seed))
     if forest is None:
         if forest_seed is not None:
             raise InputError(f"forest_seed applies to generated forests; this run flies the scene {str(config.scene)!r}")
@@ -217,7 +210,7 @@ class FlyConfig:
         from uasim.config import from_mapping
 
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
-        _check_seed("seed", self.seed)  # a bad seed is reported before anything else (set with the others below)
+        check_seed("seed", self.seed)  # a bad seed is reported before anything else (set with the others below)
         if not isinstance(self.feasibility, bool):
             raise InputError(f"feasibility must be true or false, got {self.feasibility!r}")
         for name in ("sensor_overrides", "aircraft_overrides", "mission_overrides"):

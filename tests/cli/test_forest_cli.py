@@ -44,8 +44,8 @@ def test_config_file_and_flags_win(run_cli, tmp_path):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--density", "0"], "density_per_m2 must be > 0, got 0"),
-        (["--density", "-1"], "density_per_m2 must be > 0, got -1"),
+        (["--density", "0"], "density_per_m2 must satisfy 1e-05 <= density_per_m2 <= 1.0, got 0.0"),
+        (["--density", "-1"], "density_per_m2 must satisfy 1e-05 <= density_per_m2 <= 1.0, got -1.0"),
         (["--size", "0", "10"], "size_m width must be > 0, got 0"),
         (["--species", "oak"], "unknown species 'oak'"),
         (["--process", "strauss"], "unknown process 'strauss'; choose one of"),

@@ -193,7 +193,7 @@ def one_line_error(res, pattern):
         (["--sensor", "generic-2d"], "give exactly one of --pose or --trajectory"),
         (["--pose", "0,0,0,0", "--sensor", "generic-2d", "--rate", "3"], "--rate applies to --trajectory only"),
         (["--pose", "0,0,0,0", "--sensor", "generic-2d", "--sensor", "generic-2d"], "two sensors are named 'generic-2d'"),
-        (["--pose", "0,0,0,0", "--sensor", "generic-2d", "--seed", "-1"], "--seed must be an integer >= 0"),
+        (["--pose", "0,0,0,0", "--sensor", "generic-2d", "--seed", "-1"], r"--seed must be an integer with 0 <= --seed < 2\*\*63, got -1"),
     ],
 )
 def test_bad_arguments_one_line_exit_2_nothing_written(run_cli, room_obj, tmp_path, args, pattern):

@@ -1,5 +1,7 @@
 """Forest generation and the USD contract: round trip, determinism, metadata, validators."""
 
+import re
+
 import numpy as np
 import pytest
 from pxr import Usd, UsdGeom, UsdSemantics, UsdShade
@@ -141,17 +143,21 @@ def test_changing_species_does_not_move_trees():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        (dict(density_per_m2=0.0), "density_per_m2 must be > 0, got 0"),
+        (dict(density_per_m2=0.0), "density_per_m2 must satisfy 1e-05 <= density_per_m2 <= 1.0, got 0.0"),
+        (dict(density_per_m2=5), "density_per_m2 must satisfy 1e-05 <= density_per_m2 <= 1.0, got 5"),
+        (dict(density_per_m2=1e-9), "density_per_m2 must satisfy 1e-05 <= density_per_m2 <= 1.0, got 1e-09"),
         (dict(density_per_m2=float("nan")), "density_per_m2 must be finite"),
         (dict(size_m=(-1.0, 10.0)), "size_m width must be > 0"),
         (dict(process="strauss"), "unknown process 'strauss'; choose one of: cells, poisson, thomas, matern-hardcore"),
         (dict(species=("oak",)), "unknown species 'oak'"),
-        (dict(seed=-1), "seed must be an integer >= 0"),
+        (dict(seed=-1), "seed must be an integer with 0 <= seed < 2**63, got -1"),
+        (dict(seed=2**63), "seed must be an integer with 0 <= seed < 2**63, got 9223372036854775808"),
+        (dict(seed=10**29), "seed must be an integer with 0 <= seed < 2**63, got 1.00000e+29"),
         (dict(density_map="/nonexistent.png"), "density_map image '/nonexistent.png' does not exist"),
     ],
 )
 def test_bad_config_names_the_value(kwargs, message):
-    with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(InputError, match=re.escape(message)):
         ForestConfig(**kwargs)
 
 

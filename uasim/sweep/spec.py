@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from uasim.config import check_choice, load_toml
+from uasim.config import check_choice, check_seed, load_toml
 from uasim.errors import InputError
 
 __all__ = [
@@ -158,7 +158,7 @@ def sweep_from_mapping(data: Mapping[str, Any], *, source: str = "sweep", base_d
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name.strip():
         raise InputError(f"name in {source} must be a non-empty string, got {name!r}")
-    root_seed = _int(source, "root_seed", data.get("root_seed", 0), 0, 2**63 - 1)
+    root_seed = check_seed("root_seed", data.get("root_seed", 0), source=source)
     replicates = _int(source, "replicates", data.get("replicates", 1), 1, _MAX_REPLICATES)
     design = data.get("design", "full-factorial")
     if design not in DESIGNS:
