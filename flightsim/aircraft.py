@@ -21,9 +21,12 @@ from uasim.flightsim.atmosphere import G0_MPS2
 from uasim.config import check_positive, check_range, from_mapping, load_toml
 from uasim.errors import InputError
 
-__all__ = ["Aircraft", "list_aircraft", "load_aircraft"]
+__all__ = ["MAX_AIRSPEED_MPS", "Aircraft", "check_airspeed_mps", "list_aircraft", "load_aircraft"]
 
 J_PER_WH = 3600.0
+# Highest airspeed a config may ask for, m/s. The point-mass model takes the air as incompressible,
+# which holds below about Mach 0.3 (100 m/s at sea level); small UAS cruise at 10 to 40 m/s.
+MAX_AIRSPEED_MPS = 100.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -41,7 +44,7 @@ class Aircraft:
         battery_wh: usable battery energy at take-off, watt-hours.
         reserve_fraction: fraction of ``battery_wh`` that must remain at landing, 0 <= f < 1.
         max_bank_deg: bank-angle limit of the guidance, degrees, 0 < phi_max < 90.
-        airspeed_mps: cruise (commanded) true airspeed, m/s.
+        airspeed_mps: cruise (commanded) true airspeed, m/s, 0 < v <= 100 (:data:`MAX_AIRSPEED_MPS`).
         propulsive_efficiency: eta in P = v T / eta, 0 < eta <= 1 (1 reproduces the paper's eq. 7).
     """
 
@@ -71,7 +74,7 @@ class Aircraft:
             "battery_wh": check_positive("battery_wh", self.battery_wh),
             "reserve_fraction": check_range("reserve_fraction", self.reserve_fraction, 0.0, 1.0, hi_open=True),
             "max_bank_deg": check_range("max_bank_deg", self.max_bank_deg, 0.0, 90.0, lo_open=True, hi_open=True),
-            "airspeed_mps": check_positive("airspeed_mps", self.airspeed_mps),
+            "airspeed_mps": check_airspeed_mps("airspeed_mps", self.airspeed_mps),
             "propulsive_efficiency": check_range(
                 "propulsive_efficiency", self.propulsive_efficiency, 0.0, 1.0, lo_open=True
             ),
@@ -110,7 +113,7 @@ class Aircraft:
 
         Defaults: the cruise ``airspeed_mps`` and the bank limit ``max_bank_deg``.
         """
-        v = self.airspeed_mps if airspeed_mps is None else check_positive("airspeed_mps", airspeed_mps)
+        v = self.airspeed_mps if airspeed_mps is None else check_airspeed_mps("airspeed_mps", airspeed_mps)
         phi = self.max_bank_rad if bank_rad is None else float(bank_rad)
         if not 0.0 < abs(phi) < math.pi / 2:
             raise InputError(f"bank_rad must satisfy 0 < |bank_rad| < pi/2, got {bank_rad!r}")
@@ -126,17 +129,23 @@ class Aircraft:
         if not abs(float(bank_rad)) < math.pi / 2:
             raise InputError(f"bank_rad must satisfy |bank_rad| < pi/2, got {bank_rad!r}")
         cos_phi = math.cos(float(bank_rad))
-        return math.sqrt(2.0 * m * G0_MPS2 / (rho * self.wing_area_m2 * self.cl_max * cos_phi))
+        # sqrt(m) apart, so an absurd mass gives a finite (absurd) speed rather than overflowing
+        return math.sqrt(2.0 * G0_MPS2 / (rho * self.wing_area_m2 * self.cl_max * cos_phi)) * math.sqrt(m)
 
     def check_airspeed(self, total_mass_kg: float, rho_kg_m3: float) -> None:
         """Raise InputError unless ``airspeed_mps`` is above the level-flight stall speed at this mass."""
         v_stall = self.stall_speed_mps(total_mass_kg, rho_kg_m3)
         if self.airspeed_mps <= v_stall:
             raise InputError(
-                f"airspeed_mps {self.airspeed_mps!r} is below the stall speed {v_stall:.1f} m/s for total "
-                f"mass {float(total_mass_kg):.1f} kg (air density {float(rho_kg_m3):.3f} kg/m^3, "
-                f"cl_max {self.cl_max!r}); choose airspeed_mps > {v_stall:.2f}"
+                f"airspeed_mps {self.airspeed_mps!r} is below the stall speed {v_stall:.4g} m/s for total "
+                f"mass {float(total_mass_kg):.6g} kg (air density {float(rho_kg_m3):.4g} kg/m^3, "
+                f"cl_max {self.cl_max!r}); choose airspeed_mps > {v_stall:.4g}"
             )
+
+
+def check_airspeed_mps(name: str, value: float) -> float:
+    """Return ``value`` as float; raise unless 0 < value <= :data:`MAX_AIRSPEED_MPS` (m/s)."""
+    return check_range(name, value, 0.0, MAX_AIRSPEED_MPS, lo_open=True)
 
 
 # -- files ------------------------------------------------------------------------------------------

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uasim.flightsim.aircraft import check_airspeed_mps
 from uasim.config import check_finite, check_inside_bounds, check_positive, from_mapping, load_toml
 from uasim.errors import InputError
 
@@ -64,8 +65,8 @@ def _as_points(name: str, value, allow_empty: bool = False) -> tuple[tuple[float
 class Mission:
     """A waypoint mission in the world frame (ENU, metres).
 
-    ``waypoints_m``: (x, y, z) points in order. ``airspeed_mps``: commanded true airspeed, ``None``
-    for the aircraft's cruise airspeed. ``return_to_origin``: fly back to the start at the end.
+    ``waypoints_m``: (x, y, z) points in order. ``airspeed_mps``: commanded true airspeed, m/s, at most
+    :data:`uasim.flightsim.aircraft.MAX_AIRSPEED_MPS` (100), ``None`` for the aircraft's cruise airspeed. ``return_to_origin``: fly back to the start at the end.
     ``acceptance_radius_m``: horizontal distance at which a waypoint counts as reached.
     ``start_m``: the start position; ``None`` starts at the first waypoint. ``start_heading_deg``:
     initial heading, counter-clockwise from east; ``None`` points at the first target.
@@ -91,7 +92,7 @@ class Mission:
         pts = _as_points("waypoints_m", self.waypoints_m)
         object.__setattr__(self, "waypoints_m", pts)
         if self.airspeed_mps is not None:
-            object.__setattr__(self, "airspeed_mps", check_positive("airspeed_mps", self.airspeed_mps))
+            object.__setattr__(self, "airspeed_mps", check_airspeed_mps("airspeed_mps", self.airspeed_mps))
         if not isinstance(self.return_to_origin, bool):
             raise InputError(f"return_to_origin must be true or false, got {self.return_to_origin!r}")
         object.__setattr__(self, "acceptance_radius_m", check_positive("acceptance_radius_m", self.acceptance_radius_m))

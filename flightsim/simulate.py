@@ -243,9 +243,9 @@ def check_mission_airspeed(aircraft: Aircraft, mission: Mission, total_mass_kg: 
     v_stall = aircraft.stall_speed_mps(total_mass_kg, rho0)
     if airspeed <= v_stall:
         raise InputError(
-            f"airspeed_mps {airspeed!r} is below the stall speed {v_stall:.2f} m/s of aircraft {aircraft.name!r} "
-            f"at total mass {total_mass_kg:.3f} kg (sensors included) and air density {rho0:.3f} kg/m^3; "
-            f"choose airspeed_mps > {v_stall:.2f}"
+            f"airspeed_mps {airspeed!r} is below the stall speed {v_stall:.4g} m/s of aircraft {aircraft.name!r} "
+            f"at total mass {total_mass_kg:.6g} kg (sensors included) and air density {rho0:.4g} kg/m^3; "
+            f"choose airspeed_mps > {v_stall:.4g}"
         )
     return airspeed
 
@@ -329,7 +329,16 @@ def simulate(
         sensor_reach = max([s.range_max_m for s in range_sensors if math.isfinite(s.range_max_m)] + [0.0])
         pad = sensor_reach + 4.0 * turn_radius + 50.0
         map_bounds = (pts[:, 0].min() - pad, pts[:, 1].min() - pad, pts[:, 0].max() + pad, pts[:, 1].max() + pad)
-    grid = OccupancyGrid(map_bounds, config.map_resolution_m, obstacle_band_m=config.obstacle_band_m)
+    try:
+        grid = OccupancyGrid(map_bounds, config.map_resolution_m, obstacle_band_m=config.obstacle_band_m)
+    except InputError as exc:
+        if config.map_bounds_m is not None:
+            raise
+        raise InputError(
+            f"the map around the route (padded by the sensor reach and 4 turn radii of {turn_radius:.4g} m at "
+            f"airspeed_mps {airspeed:g} and max_bank_deg {aircraft.max_bank_deg:g}) is too large: {exc}; "
+            "lower airspeed_mps, raise max_bank_deg or map_resolution_m, or give map_bounds_m"
+        ) from None
     avoid_cfg = config.avoidance
     avoidance = None
     if avoid_cfg.enabled and range_sensors:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from uasim.scenes.pointcloud_io import FORMATS, write_point_cloud
-from uasim.config import check_choice, check_positive, check_seed
+from uasim.config import check_choice, check_inside_bounds, check_positive, check_seed
 from uasim.errors import InputError
 from uasim.fileio import atomic_dir
 from uasim.frames import world_from_body
@@ -46,8 +46,10 @@ def parse_pose(text: str) -> np.ndarray:
         values = [float(p) for p in parts]
     except ValueError:
         values = None
-    if values is None or len(values) not in (4, 5, 6) or not np.all(np.isfinite(values)):
+    if values is None or not np.all(np.isfinite(values)):
         raise InputError(f"--pose must be {_POSE_HELP}, got {text!r}")
+    if len(values) not in (4, 6):
+        raise InputError(f"--pose must be {_POSE_HELP}, got {text!r} ({len(values)} numbers; give 4 or 6)")
     x, y, z, yaw, pitch, roll = (values + [0.0, 0.0])[:6]
     return world_from_body(x, y, z, np.radians(yaw), np.radians(pitch), np.radians(roll))
 
@@ -172,6 +174,8 @@ def render(
 ) -> dict[str, list[Path]]:
     """Render every sensor at ``poses`` (T, 4, 4) world_from_body and ``times_s`` (T,) seconds.
 
+    Every pose must lie within the scene's (x, y) bounds (:func:`uasim.config.check_inside_bounds`).
+
     ``sensors``: configs (or names / paths for :func:`uasim.scenes.load_sensor`). ``formats``: point-cloud
     formats of LIDAR output ("ply", "kitti", "las"). ``frame``: LIDAR points in "world" or "sensor"
     coordinates. ``progress(n)`` is called with the number of frames just finished. Returns
@@ -199,6 +203,9 @@ def render(
     from uasim.scenes.loading import load_scene
 
     scene = load_scene(scene_path)
+    # A sensor far from the scene sees nothing: refuse such poses as flightsim refuses such waypoints.
+    check_inside_bounds(poses[:, :3, 3], scene.bounds_m,
+                        (lambda i: "pose") if len(poses) == 1 else (lambda i: f"pose at t = {times_s[i]:g} s"))
     children = np.random.SeedSequence(int(seed)).spawn(len(configs))
     single = len(poses) == 1
     track = None if single else PoseTrack(times_s, poses)

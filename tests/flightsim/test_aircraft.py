@@ -75,7 +75,7 @@ def test_stall_speed_closed_form(tmp_path):
 def test_airspeed_below_stall_is_named(tmp_path):
     a = load_aircraft(write(tmp_path, GOOD.replace("airspeed_mps = 14.0", "airspeed_mps = 5.0")))
     v_stall = math.sqrt(2 * 2.9 * G / (1.225 * 0.5 * 1.1))  # 9.2 m/s
-    with pytest.raises(InputError, match=rf"airspeed_mps 5.0 is below the stall speed {v_stall:.1f} m/s for total mass 2.9 kg"):
+    with pytest.raises(InputError, match=rf"airspeed_mps 5.0 is below the stall speed {v_stall:.4g} m/s for total mass 2.9 kg"):
         a.check_airspeed(2.9, 1.225)
     a.check_airspeed(0.8, 1.225)  # light enough: stall speed 4.8 m/s
 
@@ -93,7 +93,7 @@ def test_explicit_name_is_kept(tmp_path):
         ("oswald_efficiency = 0.8", "oswald_efficiency = 1.2", r"oswald_efficiency must satisfy 0.0 < oswald_efficiency <= 1.0, got 1.2"),
         ("reserve_fraction = 0.2", "reserve_fraction = 1.0", r"reserve_fraction must satisfy 0.0 <= reserve_fraction < 1.0"),
         ("max_bank_deg = 40.0", "max_bank_deg = 90", r"max_bank_deg must satisfy 0.0 < max_bank_deg < 90.0, got 90"),
-        ("airspeed_mps = 14.0", "airspeed_mps = -3", r"airspeed_mps must be > 0, got -3"),
+        ("airspeed_mps = 14.0", "airspeed_mps = -3", r"airspeed_mps must satisfy 0.0 < airspeed_mps <= 100.0, got -3"),
         ("cd0 = 0.03", "cd0 = 0.03\npropulsive_efficiency = 0", r"propulsive_efficiency must satisfy 0.0 < propulsive_efficiency"),
     ],
 )

@@ -210,7 +210,7 @@ def test_stall_speed_at_the_site_altitude(aircraft):
     ok = replace(aircraft, airspeed_mps=11.5)
     ok.check_airspeed(4.0, isa_density_kg_m3(0.0))
     v_stall = math.sqrt(2 * 4.0 * G / (isa_density_kg_m3(4000.0) * aircraft.wing_area_m2 * aircraft.cl_max))
-    with pytest.raises(InputError, match=rf"airspeed_mps 11.5 is below the stall speed {v_stall:.1f} m/s for total mass 4.0 kg"):
+    with pytest.raises(InputError, match=rf"airspeed_mps 11.5 is below the stall speed {v_stall:.4g} m/s for total mass 4 kg"):
         ok.check_airspeed(4.0, isa_density_kg_m3(4000.0))
     # In flight, a stall shows as C_L above cl_max in the model's power breakdown.
     m = model_for(aircraft, total_mass_kg=4.0, site_altitude_m=4000.0)

@@ -43,7 +43,7 @@ def test_overrides_change_one_field_and_are_validated():
         ({"aircraft_overrides": {"mass_kg": "heavy"}}, "mass_kg must be float, got 'heavy'"),
         ({"aircraft_overrides": {"wingspan_m": 2}}, "unknown key 'wingspan_m' in aircraft_overrides; allowed keys:"),
         ({"mission_overrides": {"altitude": 5}}, "unknown key 'altitude' in mission_overrides; allowed keys: .*altitude_m"),
-        ({"mission_overrides": {"airspeed_mps": 0}}, "airspeed_mps must be > 0"),
+        ({"mission_overrides": {"airspeed_mps": 0}}, "airspeed_mps must satisfy 0.0 < airspeed_mps <= 100.0, got 0"),
         ({"mission_overrides": {"airspeed_mps": 8.0}}, "below the stall speed"),
         ({"mission_overrides": {"waypoints_m": ((900.0, 0.0, 10.0),)}}, "outside the scene bounds"),
         ({"aircraft_overrides": []}, "aircraft_overrides must be a mapping of field names to values"),
