@@ -11,12 +11,17 @@ import numpy as np
 
 from uasim.config import check_choice, check_positive, check_range, check_seed, from_mapping, load_toml
 from uasim.errors import InputError
+from uasim.memory import check_fits
 
 __all__ = ["DENSITY_RANGE_PER_M2", "Forest", "ForestConfig", "TreeTable", "forest_config_from_file", "generate_forest"]
 
 _PROCESSES = ("cells", "poisson", "thomas", "matern-hardcore")
 # Densities a forest may have, trees/m^2: from a tree per 10 ha to a tree per square metre.
 DENSITY_RANGE_PER_M2 = (1e-5, 1.0)
+# Memory of generating a forest and writing it, for ForestConfig.check_memory, bytes per tree. Measured
+# as the peak RSS growth of generate_forest + write_usd in a fresh process (0.8 and 3.2 million trees of
+# the cells process): 315 B/tree more per tree written as .usda text, 200 as .usdc; rounded up.
+_FOREST_BYTES_PER_TREE = 350.0
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,16 @@ class ForestConfig:
         """(xmin, ymin, xmax, ymax) of the region, metres."""
         w, d = self.size_m
         return (-w / 2, -d / 2, w / 2, d / 2)
+
+    @property
+    def expected_trees(self) -> float:
+        """Mean tree count: density_per_m2 x the region's area (before a density map or clearing thins it)."""
+        return self.density_per_m2 * self.size_m[0] * self.size_m[1]
+
+    def check_memory(self) -> float:
+        """Bytes generating and writing this forest needs (an estimate); InputError if more than available."""
+        return check_fits(f"a forest of {self.size_m[0]:g} m x {self.size_m[1]:g} m at {self.density_per_m2:g} trees/m^2",
+                          self.expected_trees, "trees", _FOREST_BYTES_PER_TREE, "lower size_m or density_per_m2")
 
     def process_params(self) -> dict[str, Any]:
         """The parameters of the chosen point process, by the names forestgen.points takes."""
@@ -164,6 +179,7 @@ def generate_forest(config: ForestConfig) -> Forest:
     from uasim.forestgen.species import get_species
     from uasim.forestgen.terrain import make_terrain
 
+    config.check_memory()
     rng_pos, rng_thin, rng_species, rng_size, rng_yaw, rng_terrain = (
         np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(6)
     )

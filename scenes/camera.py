@@ -30,6 +30,7 @@ from uasim.scenes.sensors import check_sensor_name
 from uasim.config import check_choice, check_finite, check_positive, check_range
 from uasim.errors import InputError
 from uasim.frames import rotation_from_ypr
+from uasim.memory import check_fits
 
 __all__ = [
     "CAMERA_TYPES",
@@ -47,6 +48,11 @@ SHADING_MODES = ("full", "flat")
 SENSOR_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 _MAX_SIDE_PX = 16384
+# Memory of one frame, for CameraConfig.check_memory, bytes per pixel. Measured as the peak RSS growth
+# of one render_frame in a fresh process (1e6 and 4e6 pixels, 95 % of them on a surface, in a forest):
+# 155-177 B/pixel for an RGB camera in full shading (rays, Open3D's answer, labels, shadow rays,
+# shading, the cached ray tables), 140 for a depth camera. The RGB figure, rounded up, serves both.
+_FRAME_BYTES_PER_PIXEL = 180.0
 # Largest re-projection error (pixels) accepted when inverting the lens distortion at a pixel centre.
 _MAX_REPROJECTION_PX = 1e-6
 
@@ -188,7 +194,14 @@ class CameraConfig:
         if not isinstance(self.sun_disk, bool):
             raise InputError(f"sun_disk must be true or false, got {self.sun_disk!r}")
         if self.has_distortion:
+            self.check_memory()  # inverting the distortion takes per-pixel arrays like a frame's
             optical_rays(self)  # raises InputError if the distortion cannot be inverted over the image
+
+    def check_memory(self) -> float:
+        """Bytes one frame needs (an estimate); InputError if that is more than this machine has available."""
+        return check_fits(f"camera {self.name!r} ({self.width_px}x{self.height_px} px): a frame",
+                          self.width_px * self.height_px, "pixels", _FRAME_BYTES_PER_PIXEL,
+                          "lower width_px and height_px")
 
     def summary(self) -> dict:
         """Key parameters for listings (``uasim sensors list``)."""
@@ -480,6 +493,7 @@ def render_frame(scene, config: CameraConfig, world_from_body: np.ndarray, rng: 
 
     if not isinstance(config, CameraConfig):
         raise InputError(f"config must be a CameraConfig, got {type(config).__name__}")
+    config.check_memory()
     world_from_camera = config.world_from_camera(world_from_body)
     h, w = config.height_px, config.width_px
     _, cos_axis, reach_m = _ray_tables(config)

@@ -70,11 +70,22 @@ from uasim.scenes.sensors import check_sensor_name
 from uasim.config import check_choice, check_finite, check_positive, check_range
 from uasim.errors import InputError
 from uasim.frames import rotation_from_ypr
+from uasim.memory import check_fits
 
 __all__ = ["Lidar", "LidarConfig", "LidarRangeSensor", "PoseLike", "subray_offsets"]
 
 PoseLike = np.ndarray | Callable[[Any], np.ndarray]
 _SUBRAY_COUNTS = (1, 7, 19, 37, 61)
+# Memory of one scan, for LidarConfig.check_memory: bytes per ray cast plus bytes per pulse. Measured as
+# the peak RSS growth of one scan in a fresh process (16 channels, 1e6 and 4e6 rays, 10 m up in a
+# forest, 99 % of pulses returning): at a fixed pose 210 B/ray with one ray per pulse and 57-85 B/ray
+# with 7 sub-rays; along a pose track (per-ray origins and directions) 280-300 and 146-169 B/ray.
+# The pose-track figures solve to about 130 B per ray (rays, Open3D's answer, echo kernel) plus 170 B
+# per pulse (pattern, points and labels); the fixed pose needs less.
+_SCAN_BYTES_PER_RAY = 130.0
+_SCAN_BYTES_PER_PULSE = 170.0
+# More azimuths than this per scan cannot be counted in float64 without losing steps.
+_MAX_AZIMUTHS = 2**53
 _RETURN_MODES = ("first", "last", "strongest", "all")
 
 
@@ -189,12 +200,13 @@ class LidarConfig:
         set_("rosette_frequencies_hz", freqs)
         set_("mount_xyz_m", _check_vector("mount_xyz_m", self.mount_xyz_m, 3))
         set_("mount_rpy_deg", _check_vector("mount_rpy_deg", self.mount_rpy_deg, 3))
-        if self.pattern == "spinning" and self.beams_per_scan > 5_000_000:
-            raise InputError(f"a scan of {self.beams_per_scan} beams is too many (at most 5,000,000)")
-        if self.pattern == "rosette" and not 1 <= self.beams_per_scan <= 5_000_000:
-            raise InputError(
-                f"points_per_s / rate_hz must give 1..5,000,000 points per scan, got {self.beams_per_scan}"
-            )
+        if self.pattern == "spinning":
+            steps = self.horizontal_fov_deg / self.horizontal_resolution_deg
+            if not steps <= _MAX_AZIMUTHS:
+                raise InputError(f"horizontal_resolution_deg {self.horizontal_resolution_deg!r} gives {steps:.3g} "
+                                 f"azimuths per scan; at most {_MAX_AZIMUTHS:.3g}")
+        if self.pattern == "rosette" and self.beams_per_scan < 1:
+            raise InputError(f"points_per_s / rate_hz must give at least 1 point per scan, got {self.beams_per_scan}")
 
     # derived geometry -------------------------------------------------------------------------
     @property
@@ -206,21 +218,42 @@ class LidarConfig:
         return np.linspace(lo, hi, self.channels) if self.channels > 1 else np.array([lo])
 
     @property
-    def azimuths_deg(self) -> np.ndarray:
-        """(A,) spinning azimuths in degrees, in firing order (exact multiples of the resolution)."""
+    def azimuth_count(self) -> int:
+        """Spinning azimuths per scan (counted, not built: see :attr:`azimuths_deg`)."""
         fov, res = self.horizontal_fov_deg, self.horizontal_resolution_deg
         if fov >= 360.0:
-            n = int(math.floor(360.0 / res + 1e-9))
-            return np.arange(n) * res
-        n = int(math.floor(fov / res + 1e-9)) + 1
-        return -0.5 * fov + np.arange(n) * res
+            return int(math.floor(360.0 / res + 1e-9))
+        return int(math.floor(fov / res + 1e-9)) + 1
+
+    @property
+    def azimuths_deg(self) -> np.ndarray:
+        """(A,) spinning azimuths in degrees, in firing order (exact multiples of the resolution)."""
+        fov, res, n = self.horizontal_fov_deg, self.horizontal_resolution_deg, self.azimuth_count
+        return np.arange(n) * res if fov >= 360.0 else -0.5 * fov + np.arange(n) * res
 
     @property
     def beams_per_scan(self) -> int:
         """Pulses per scan: azimuths x channels (spinning) or ``points_per_s / rate_hz`` (rosette)."""
         if self.pattern == "rosette":
             return int(round(self.points_per_s / self.rate_hz))
-        return len(self.azimuths_deg) * len(self.elevations_deg)
+        return self.azimuth_count * (len(self.channels_deg) or self.channels)
+
+    @property
+    def rays_per_scan(self) -> int:
+        """Rays one scan casts: pulses x sub-rays (one ray per pulse without beam divergence)."""
+        subrays = 1 if self.beam_divergence_mrad <= 0 or self.subrays == 1 else self.subrays
+        return self.beams_per_scan * subrays
+
+    def check_memory(self) -> float:
+        """Bytes one scan needs (an estimate); InputError if that is more than this machine has available."""
+        if self.pattern == "rosette":
+            hint = "lower points_per_s or raise rate_hz"
+        else:
+            hint = "raise horizontal_resolution_deg or lower channels"
+        if self.rays_per_scan > self.beams_per_scan:
+            hint = hint.replace(" or lower", ", or lower") + " or subrays"
+        per_ray = _SCAN_BYTES_PER_RAY + _SCAN_BYTES_PER_PULSE * self.beams_per_scan / self.rays_per_scan
+        return check_fits(f"lidar {self.name!r}: a scan", self.rays_per_scan, "rays", per_ray, hint)
 
     def body_from_sensor(self) -> np.ndarray:
         """(4, 4) transform from the LIDAR frame (FLU) to the body frame (FLU), from the mount pose."""
@@ -306,6 +339,7 @@ class Lidar:
     def __init__(self, config: LidarConfig):
         if not isinstance(config, LidarConfig):
             raise InputError(f"Lidar needs a LidarConfig, got {type(config).__name__}")
+        config.check_memory()  # before the scan pattern is built
         self.config = config
         self._body_from_sensor = config.body_from_sensor()
         self._rosette_cache: tuple[float, _Pattern] | None = None

@@ -157,6 +157,7 @@ def _check_sensors(sensors) -> list:
         if cfg.name in seen:
             raise InputError(f"two sensors are named {cfg.name!r}; names must differ (they name the output files)")
         seen.add(cfg.name)
+        cfg.check_memory()  # a scan or frame that cannot fit is refused before the scene is loaded
     return configs
 
 

@@ -277,11 +277,16 @@ class FlyConfig:
             resolved.append(_override(c, over, source=f"sensor_overrides[{c.name!r}]"))
         set_("sensor_configs", tuple(resolved))
 
-        # What can be checked before the flight: the route inside a generated forest, and the stall
-        # speed at the suite's total mass (a scene's bounds are checked once it is loaded).
+        # What can be checked before the flight: the route inside a generated forest, the stall
+        # speed at the suite's total mass (a scene's bounds are checked once it is loaded), and that
+        # the forest and a LIDAR scan fit in memory (cameras only count for their SWaP here).
         if self.forest_config is not None:
             mission.check_inside(self.forest_config.bounds_m)
+            self.forest_config.check_memory()
         check_mission_airspeed(aircraft, mission, self.total_mass_kg, sim.site_altitude_m)
+        for c in resolved:
+            if getattr(c, "type", None) == "lidar":
+                c.check_memory()
 
     def with_seeds(self, seed: int, *, forest_seed: int | None = None, noise_seed: int | None = None) -> FlyConfig:
         """This flight with other seeds, without resolving its names and files again (a sweep builds
