@@ -22,6 +22,7 @@ _EXPORTS = {
     "generate_forest": "uasim.forestgen.forest",
     # USD
     "write_usd": "uasim.forestgen.usd",
+    "open_stage": "uasim.forestgen.usd",
     "read_tree_table": "uasim.forestgen.usd",
     "scene_info": "uasim.forestgen.usd",
 }

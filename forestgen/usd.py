@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ from uasim import __version__
 from uasim.errors import InputError
 from uasim.fileio import atomic_path
 
-__all__ = ["USD_SUFFIXES", "read_tree_table", "scene_info", "validate_stage", "write_usd"]
+__all__ = ["USD_SUFFIXES", "open_stage", "read_tree_table", "scene_info", "validate_stage", "write_usd"]
 
 USD_SUFFIXES = (".usda", ".usdc", ".usd")
 FOREST_PATH = "/World/Forest"
@@ -220,19 +221,100 @@ def write_usd(forest, path: str | os.PathLike) -> Path:
     return path
 
 
-def _open_stage(path: str | os.PathLike):
-    from pxr import Tf, Usd
+# The messages of USD's composition errors that name a file: the asset as USD resolved it, the layer
+# (and prim) that brings it in, and USD's reason after " -- ".
+_SUBLAYER_ERROR = re.compile(r"sublayer @(?P<asset>[^@]*)@ of layer @(?P<layer>[^@]*)@(?: -- (?P<reason>.*?))?;", re.S)
+_ARC_ERROR = re.compile(r"asset @(?P<asset>[^@]*)@ for (?P<arc>\w+) introduced by @(?P<layer>[^@]*)@<(?P<prim>[^>]*)>")
+_PRIM_ERROR = re.compile(r"Unresolved (?P<arc>\w+) prim path @(?P<asset>[^@]*)@<(?P<target>[^>]*)> "
+                         r"introduced by @(?P<layer>[^@]*)@<(?P<prim>[^>]*)>")
+_PARSE_LINE = re.compile(r":(\d+):\d+: parse error")
+_USD_INTERNALS = re.compile(r"\S*pxrInternal\S*|\S+\.(?:cpp|h)\b|@anon:[^@]*@")
+
+
+def open_stage(path: str | os.PathLike):
+    """Open the USD stage at ``path``, or raise InputError; every stage uasim reads is opened here.
+
+    USD's diagnostics during the open are caught instead of printed. A missing or unreadable file, and
+    any composition error (a sublayer, reference or payload that is missing, is not USD, cannot be
+    parsed, or lacks the prim it names) raise InputError naming the asset path as written in the file
+    and the layer that refers to it, never USD's C++ names and source locations.
+    """
+    from pxr import Tf, Usd, UsdUtils
 
     path = Path(path)
     if not path.is_file():
         raise InputError(f"scene {str(path)!r} does not exist")
+    delegate = UsdUtils.CoalescingDiagnosticDelegate()  # while it lives, USD prints no diagnostics
     try:
         stage = Usd.Stage.Open(str(path))
-    except Tf.ErrorException:
-        raise InputError(f"cannot open scene {str(path)!r}: not a readable USD file") from None
+        errors = list(stage.GetCompositionErrors()) if stage is not None else []
+    except Tf.ErrorException as exc:
+        line = _PARSE_LINE.search(str(exc))
+        detail = f" (parse error at line {line.group(1)})" if line else ""
+        raise InputError(f"cannot open scene {str(path)!r}: not a readable USD file{detail}") from None
+    finally:
+        delegate.TakeUncoalescedDiagnostics()
+        del delegate
     if stage is None:
         raise InputError(f"cannot open scene {str(path)!r}: not a readable USD file")
+    if errors:
+        raise InputError(f"cannot open scene {str(path)!r}: {_composition_problem(errors[0])}")
     return stage
+
+
+def _composition_problem(error) -> str:
+    """One composition error (a Pcp error) in words: what is wrong with which asset, as written where."""
+    text = str(error)
+    if m := _SUBLAYER_ERROR.search(text):
+        layer = m["layer"]
+        written = _as_written(layer, m["asset"], lambda lyr: list(lyr.subLayerPaths))
+        return f"sublayer {written!r} of layer {layer!r} {_asset_reason(m['asset'], m['reason'])}"
+    if m := _PRIM_ERROR.search(text):
+        layer, prim = m["layer"], m["prim"]
+        written = _as_written(layer, m["asset"], lambda lyr: _arc_assets(lyr, prim))
+        return (f"{m['arc']} {written!r} on prim {prim} in layer {layer!r} names the prim {m['target']}, "
+                "which that file does not have")
+    if m := _ARC_ERROR.search(text):
+        layer, prim = m["layer"], m["prim"]
+        written = _as_written(layer, m["asset"], lambda lyr: _arc_assets(lyr, prim))
+        return f"{m['arc']} {written!r} on prim {prim} in layer {layer!r} {_asset_reason(m['asset'], None)}"
+    cleaned = " ".join(_USD_INTERNALS.sub("", text).split())
+    return f"composition error: {cleaned}"
+
+
+def _asset_reason(resolved: str, usd_reason: str | None) -> str:
+    """Why a layer could not be read, from the file itself: missing, not USD, or not parseable."""
+    if not os.path.exists(resolved):
+        return "does not exist"
+    if not os.path.isfile(resolved):
+        return "is not a file"
+    if usd_reason and "file format" in usd_reason:
+        return "is not a USD file (.usd, .usda, .usdc, .usdz)"
+    line = _PARSE_LINE.search(usd_reason or "")
+    return "is not a readable USD file" + (f" (parse error at line {line.group(1)})" if line else "")
+
+
+def _arc_assets(layer, prim_path: str) -> list[str]:
+    """Asset paths authored on ``prim_path`` in ``layer``: its references and payloads, as written."""
+    spec = layer.GetPrimAtPath(prim_path)
+    if spec is None:
+        return []
+    items = list(spec.referenceList.GetAddedOrExplicitItems()) + list(spec.payloadList.GetAddedOrExplicitItems())
+    return [item.assetPath for item in items if item.assetPath]
+
+
+def _as_written(layer_id: str, resolved: str, authored) -> str:
+    """The asset path authored in layer ``layer_id`` (``authored(layer)`` lists them) that resolves to
+    ``resolved``; ``resolved`` itself when the layer or the path cannot be found."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.Find(layer_id)
+    if layer is None:
+        return resolved
+    for written in authored(layer):
+        if os.path.normpath(layer.ComputeAbsolutePath(written)) == os.path.normpath(resolved):
+            return written
+    return resolved
 
 
 def _forest_instancer(stage):
@@ -298,7 +380,7 @@ def read_tree_table(path: str | os.PathLike):
 
     Raises InputError when the file is missing, unreadable, or has no /World/Forest PointInstancer.
     """
-    stage = _open_stage(path)
+    stage = open_stage(path)
     table = _table_from_stage(stage)
     if table is None:
         raise InputError(f"scene {str(path)!r} has no forest (no PointInstancer at {FOREST_PATH})")
@@ -321,7 +403,7 @@ def scene_info(path: str | os.PathLike) -> dict[str, Any]:
     """
     from pxr import Usd, UsdGeom
 
-    stage = _open_stage(path)
+    stage = open_stage(path)
     custom = dict(stage.GetRootLayer().customLayerData or {})
     instancer = _forest_instancer(stage)
     proto_root = stage.GetPrimAtPath(PROTOTYPES_PATH)
@@ -376,7 +458,7 @@ def validate_stage(path: str | os.PathLike) -> list[str]:
     """Run every validator in ``pxr.UsdValidation.ValidationRegistry``; return error messages (empty = valid)."""
     from pxr import UsdValidation
 
-    stage = _open_stage(path)
+    stage = open_stage(path)
     registry = UsdValidation.ValidationRegistry()
     context = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
     return [

@@ -129,15 +129,11 @@ def _fan(counts: np.ndarray, indices: np.ndarray, flip: bool) -> tuple[np.ndarra
 
 
 def _load_usd(path: Path, time_code, kwargs) -> Scene:
-    from pxr import Tf, Usd, UsdGeom
+    from pxr import Usd, UsdGeom
 
-    try:
-        stage = Usd.Stage.Open(str(path))
-    except Tf.ErrorException as exc:
-        first = str(exc).strip().splitlines()[-1].strip() if str(exc).strip() else "not a USD file"
-        raise InputError(f"cannot open scene {str(path)!r}: {first}") from None
-    if stage is None:
-        raise InputError(f"cannot open scene {str(path)!r}: not a USD file")
+    from uasim.forestgen.usd import open_stage
+
+    stage = open_stage(path)  # composition errors (missing or non-USD sublayers, references) are InputErrors
     if time_code is None:
         time = Usd.TimeCode(stage.GetStartTimeCode()) if stage.HasAuthoredTimeCodeRange() else Usd.TimeCode.Default()
     else:
