@@ -64,6 +64,8 @@ def format_info(info: dict) -> str:
         lines.append(f"bounds    x {x0:g}..{x1:g} m, y {y0:g}..{y1:g} m ({info['area_m2']:,.0f} m^2)")
     if info["density_per_m2"] is not None:
         lines.append(f"density   {info['density_per_m2']:.6g} trees/m^2")
+    if info.get("classes"):
+        lines.append("classes   " + ", ".join(f"{k} {v:,}" for k, v in sorted(info["classes"].items())))
     if info["generator"]:
         params = ", ".join(f"{k}={v}" for k, v in info["generator"].items())
         lines.append(f"generator {params}")

@@ -16,12 +16,11 @@ def scene() -> None:
 @click.argument("scene_path", metavar="SCENE", type=click.Path(dir_okay=False))
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as a JSON object.")
 def info(scene_path, as_json) -> None:
-    """Tree count per species, triangle count, bounds, density and generator parameters of SCENE."""
-    from uasim.cli._forest import format_info
-    from uasim.forestgen.usd import USD_SUFFIXES, scene_info
-    from uasim.errors import InputError
+    """Tree count per species, triangle count, bounds, density and generator parameters of SCENE.
 
-    if not scene_path.lower().endswith(USD_SUFFIXES):
-        raise InputError(f"scene {scene_path!r} must be a USD file ({', '.join(USD_SUFFIXES)})")
+    SCENE is a USD file, or an OBJ, PLY, GLB or glTF file (triangles, bounds and classes)."""
+    from uasim.cli._forest import format_info
+    from uasim.scenes.files import scene_info
+
     result = scene_info(scene_path)
     click.echo(json.dumps(result, indent=2) if as_json else format_info(result))

@@ -11,6 +11,7 @@ _EXPORTS = {
     "SceneMesh": "uasim.scenes.raycast",
     "Material": "uasim.scenes.materials",
     "load_scene": "uasim.scenes.loading",
+    "scene_info": "uasim.scenes.files",
     "load_sensor": "uasim.scenes.sensors",
     "list_presets": "uasim.scenes.sensors",
     "LidarConfig": "uasim.scenes.lidar",

@@ -22,18 +22,26 @@ USD (.usd/.usda/.usdc/.usdz), from forestgen or any other tool:
 - Instance ids: an instancer's ``ids`` (a forest's tree ids); every other geometry prim gets a
   stable id after the largest instancer id, in traversal order (names in ``Scene.instance_names``).
 
-OBJ, PLY, GLB and glTF load through trimesh (one instance per scene-graph node, class from the node
-name). glTF is Y-up by its specification and is turned Z-up; OBJ and PLY are taken as Z-up metres.
+OBJ, PLY, GLB and glTF are read by :func:`uasim.scenes.files.read_mesh_file` (one instance per
+scene-graph node, class from the node name). glTF is Y-up by its specification and is turned Z-up;
+OBJ and PLY are taken as Z-up metres.
 """
 
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 
 import numpy as np
 
+from uasim.scenes.files import (
+    MESH_SUFFIXES,
+    USD_SUFFIXES,
+    Z_FROM_Y,
+    check_scene_path,
+    class_from_name,
+    read_mesh_file,
+)
 from uasim.scenes.materials import Material, default_material
 from uasim.scenes.raycast import InstancedMeshes, PackedMeshes, Scene
 from uasim.config import check_positive
@@ -41,11 +49,6 @@ from uasim.errors import InputError
 
 __all__ = ["MESH_SUFFIXES", "USD_SUFFIXES", "load_scene"]
 
-USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
-MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
-
-# The Y-up to Z-up turn: +90 degrees about x, (x, y, z) -> (x, -z, y).
-_Z_FROM_Y = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
 # Tessellation of implicit prims: 128 segments around keep a unit-radius circle's chord sag at
 # 1 - cos(pi / 128) = 0.03 % of the radius; an icosphere of subdivision 5 sags by about 0.02 %.
 _SEGMENTS = 128
@@ -64,19 +67,9 @@ def load_scene(
     """
     lod_distance_m = check_positive("lod_distance_m", lod_distance_m, allow_zero=True)
     tile_size_m = check_positive("tile_size_m", tile_size_m)
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in USD_SUFFIXES + MESH_SUFFIXES:
-        raise InputError(
-            f"scene {str(path)!r} has an unknown format {suffix or '(no suffix)'!r}; "
-            f"allowed: {', '.join(USD_SUFFIXES + MESH_SUFFIXES)}"
-        )
-    if not path.exists():
-        raise InputError(f"scene {str(path)!r} does not exist")
-    if not path.is_file():
-        raise InputError(f"scene {str(path)!r} is not a file")
+    path = check_scene_path(path)
     kwargs = {"lod_distance_m": lod_distance_m, "tile_size_m": tile_size_m}
-    if suffix in USD_SUFFIXES:
+    if path.suffix.lower() in USD_SUFFIXES:
         return _load_usd(path, time_code, kwargs)
     return _load_trimesh(path, kwargs)
 
@@ -98,14 +91,6 @@ class _Labels:
 
     def material_id(self, material: Material) -> int:
         return self.materials.setdefault(material, len(self.materials))
-
-
-_SUFFIX = re.compile(r"[._]\d+$")
-
-
-def _class_from_name(name: str) -> str:
-    """A class from a prim or node name: lower case, a trailing numeric suffix dropped."""
-    return _SUFFIX.sub("", name).lower() or "default"
 
 
 def _fan(counts: np.ndarray, indices: np.ndarray, flip: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -145,7 +130,7 @@ def _load_usd(path: Path, time_code, kwargs) -> Scene:
     fix = np.eye(4) * UsdGeom.GetStageMetersPerUnit(stage)
     fix[3, 3] = 1.0
     if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y:
-        fix = _Z_FROM_Y @ fix
+        fix = Z_FROM_Y @ fix
     reader = _UsdReader(stage, time, fix)
     reader.read_stage()
     if not reader.static_parts and not any(len(layer.ids) for layer in reader.layers):
@@ -353,7 +338,7 @@ class _UsdReader:
             # No labelled ancestor: cache a miss for the chain, answer with the prim's own name.
             for key in chain:
                 self._class_cache[key] = None
-            return _class_from_name(prim.GetName())
+            return class_from_name(prim.GetName())
         for key in chain:
             self._class_cache[key] = found
         return found
@@ -574,59 +559,16 @@ def _implicit_mesh(prim, time):
 
 
 def _load_trimesh(path: Path, kwargs) -> Scene:
-    import trimesh
-
-    try:
-        loaded = trimesh.load(str(path), force="scene")
-    except Exception as exc:  # trimesh raises many kinds for a bad file  # noqa: BLE001
-        raise InputError(f"cannot open scene {str(path)!r}: {type(exc).__name__}: {exc}") from None
-    fix = _Z_FROM_Y if path.suffix.lower() in (".glb", ".gltf") else np.eye(4)
     labels = _Labels()
     parts, names = [], {}
-    for node in sorted(loaded.graph.nodes_geometry):
-        transform, geom_name = loaded.graph[node]
-        mesh = loaded.geometry.get(geom_name)
-        faces = getattr(mesh, "faces", None)
-        if mesh is None or faces is None or len(faces) == 0:
-            continue
-        world = fix @ np.asarray(transform, np.float64)
-        vertices = np.asarray(mesh.vertices, np.float64) @ world[:3, :3].T + world[:3, 3]
-        faces = np.asarray(faces, np.int64)
-        if np.linalg.det(world[:3, :3]) < 0:
-            faces = faces[:, [0, 2, 1]]
-        class_name = _class_from_name(str(node))
-        material = _trimesh_material(mesh, class_name)
-        uv = getattr(mesh.visual, "uv", None)
-        if uv is not None and len(uv) == len(mesh.vertices):
-            uv = np.asarray(uv, np.float32)[faces]
-        else:
-            uv = np.full((len(faces), 3, 2), np.nan, np.float32)
-        iid = len(parts)
-        nf = len(faces)
+    for iid, part in enumerate(read_mesh_file(path)):
+        nf = len(part.faces)
         parts.append(PackedMeshes(
-            vertices, faces, np.full(nf, iid, np.int64), np.full(nf, labels.class_id(class_name), np.int32),
-            np.full(nf, labels.material_id(material), np.int32), uv,
+            part.vertices, part.faces, np.full(nf, iid, np.int64), np.full(nf, labels.class_id(part.class_name), np.int32),
+            np.full(nf, labels.material_id(part.material), np.int32), part.uv,
         ))
-        names[iid] = str(node)
+        names[iid] = part.name
     if not parts:
         raise InputError(f"scene {str(path)!r} has no geometry")
     return Scene(PackedMeshes.concatenate(parts), (), class_names=list(labels.classes),
                  materials=list(labels.materials), instance_names=names, **kwargs)
-
-
-def _trimesh_material(mesh, class_name: str) -> Material:
-    """A Material from a trimesh visual (PBR baseColorFactor or simple diffuse), else the class default."""
-    base = default_material(class_name)
-    mat = getattr(getattr(mesh, "visual", None), "material", None)
-    color = None
-    for attr in ("baseColorFactor", "diffuse"):
-        value = getattr(mat, attr, None) if mat is not None else None
-        if value is not None:
-            color = np.asarray(value, np.float64).ravel()[:3]
-            break
-    if color is None or len(color) < 3:
-        return base
-    if color.max() > 1.0:  # trimesh keeps colours as 0..255
-        color = color / 255.0
-    name = str(getattr(mat, "name", None) or base.name)
-    return Material(name, tuple(float(c) for c in np.clip(color, 0.0, 1.0)), base.reflectance, base.double_sided)
