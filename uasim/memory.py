@@ -19,12 +19,13 @@ from uasim.errors import InputError
 __all__ = ["available_bytes", "check_fits", "format_bytes"]
 
 _UNITS = ("bytes", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB")
+_MEMINFO = "/proc/meminfo"
 
 
 def available_bytes() -> int | None:
     """Bytes of memory this machine can give a new allocation now; None when it cannot be told."""
     try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
+        with open(_MEMINFO, encoding="ascii") as fh:
             for line in fh:
                 if line.startswith("MemAvailable:"):
                     return int(line.split()[1]) * 1024  # the kernel writes kB (KiB)

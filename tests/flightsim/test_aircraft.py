@@ -142,3 +142,19 @@ def test_python_construction_validates_and_fields_roundtrip(tmp_path):
         replace(a, cl_max=-1)
     with pytest.raises(InputError, match=r"bank_rad must satisfy \|bank_rad\| < pi/2"):
         a.stall_speed_mps(3.0, 1.2, bank_rad=math.pi / 2)
+
+
+def test_airspeed_is_bounded_and_absurd_masses_read_as_numbers(tmp_path):
+    from uasim.flightsim.aircraft import MAX_AIRSPEED_MPS
+    from uasim.flightsim.mission import Mission
+
+    assert MAX_AIRSPEED_MPS == 100.0
+    for make in (lambda v: load_aircraft(write(tmp_path, GOOD.replace("airspeed_mps = 14.0", f"airspeed_mps = {v}"))),
+                 lambda v: Mission(waypoints_m=((0, 0, 10), (100, 0, 10)), airspeed_mps=v)):
+        assert make(100.0).airspeed_mps == 100.0
+        with pytest.raises(InputError, match=r"^airspeed_mps must satisfy 0\.0 < airspeed_mps <= 100\.0, got 1000000\.0$"):
+            make(1e6)
+    heavy = load_aircraft(write(tmp_path, GOOD.replace("mass_kg = 2.5", "mass_kg = 1e308")))
+    with pytest.raises(InputError, match=r"below the stall speed [\d.]+e\+154 m/s for total mass 1e\+308 kg") as err:
+        heavy.check_airspeed(1e308, 1.225)
+    assert len(str(err.value)) < 200

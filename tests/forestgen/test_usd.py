@@ -181,3 +181,68 @@ def test_reading_bad_files(tmp_path):
     plain.write_text('#usda 1.0\ndef Xform "World" {}\n')
     with pytest.raises(InputError, match="has no forest"):
         read_tree_table(plain)
+
+
+# -- stages that pull in other files ----------------------------------------------------------------
+def _stage_with(path, *, sublayer=None, reference=None, target="/Thing"):
+    from pxr import Sdf, UsdUtils
+
+    quiet = UsdUtils.CoalescingDiagnosticDelegate()  # noqa: F841 - USD warns of the broken arc as it is made
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.Cube.Define(stage, "/World/Box")
+    if sublayer is not None:
+        stage.GetRootLayer().subLayerPaths.append(sublayer)
+    if reference is not None:
+        stage.DefinePrim("/World/Ref").GetReferences().AddReference(Sdf.Reference(reference, target))
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda d: _stage_with(d / "a.usda", sublayer="./missing.usda"),
+         r"cannot open scene '.*a\.usda': sublayer './missing\.usda' of layer '.*a\.usda' does not exist$"),
+        (lambda d: _stage_with(d / "a.usda", sublayer="./notes.txt"),
+         r"sublayer './notes\.txt' of layer '.*a\.usda' is not a USD file \(\.usd, \.usda, \.usdc, \.usdz\)$"),
+        (lambda d: _stage_with(d / "a.usda", sublayer="/etc/passwd"), r"sublayer '/etc/passwd' of layer .* is not a USD file"),
+        (lambda d: _stage_with(d / "a.usda", sublayer="./broken.usda"),
+         r"sublayer './broken\.usda' of layer .* is not a readable USD file \(parse error at line 2\)$"),
+        (lambda d: _stage_with(d / "a.usda", reference="./missing.usda"),
+         r"reference './missing\.usda' on prim /World/Ref in layer '.*a\.usda' does not exist$"),
+        (lambda d: _stage_with(d / "a.usda", reference="./inner.usda", target="/Nope"),
+         r"reference './inner\.usda' on prim /World/Ref in layer .* names the prim /Nope, which that file does not have$"),
+        (lambda d: _stage_with(d / "outer.usda", sublayer=str(_stage_with(d / "mid.usda", sublayer="gone.usdc"))),
+         r"cannot open scene '.*outer\.usda': sublayer 'gone\.usdc' of layer '.*mid\.usda' does not exist$"),
+        (lambda d: d / "broken.usda", r"cannot open scene '.*broken\.usda': not a readable USD file \(parse error at line 2\)$"),
+        (lambda d: d / "missing.usda", r"scene '.*missing\.usda' does not exist$"),
+    ],
+)
+def test_open_stage_names_what_cannot_be_composed(tmp_path, capfd, make, message):
+    from uasim.forestgen.usd import open_stage
+
+    (tmp_path / "notes.txt").write_text("not USD\n")
+    (tmp_path / "broken.usda").write_text("#usda 1.0\ngarbage {{\n")
+    _stage_with(tmp_path / "inner.usda")
+    path = make(tmp_path)
+    capfd.readouterr()
+    with pytest.raises(InputError, match=message) as err:
+        open_stage(path)
+    assert "pxrInternal" not in str(err.value) and ".cpp" not in str(err.value)
+    for read in (read_tree_table, scene_info, validate_stage):  # every reader opens through open_stage
+        with pytest.raises(InputError, match=message):
+            read(path)
+    assert capfd.readouterr().err == ""  # USD's own warnings are caught, not printed
+
+
+def test_a_forest_that_cannot_fit_in_memory_is_refused_before_generation(monkeypatch):
+    from uasim import memory
+
+    monkeypatch.setattr(memory, "available_bytes", lambda: 2**30)
+    config = ForestConfig(size_m=(10000.0, 10000.0), density_per_m2=0.05)
+    assert config.expected_trees == pytest.approx(5e6)
+    message = (r"^a forest of 10000 m x 10000 m at 0\.05 trees/m\^2 needs about 1\.6 GiB \(5e6 trees\), more than "
+               r"the 1 GiB this machine has available; lower size_m or density_per_m2$")
+    with pytest.raises(InputError, match=message):
+        generate_forest(config)
+    assert ForestConfig(size_m=(100.0, 100.0), density_per_m2=0.01).check_memory() == pytest.approx(100 * 350.0)

@@ -339,3 +339,21 @@ def test_presets_load_with_their_datasheet_numbers():
     gimbal = load_sensor("gimbal-camera")
     assert gimbal.type == "camera" and gimbal.mount_rpy_deg[1] < 0
     assert from_mapping(CameraConfig, {"type": "camera"}).type == "camera"
+
+
+# ---- memory --------------------------------------------------------------------------------------
+def test_a_frame_that_cannot_fit_is_refused_before_any_allocation(monkeypatch):
+    from uasim import memory
+
+    monkeypatch.setattr(memory, "available_bytes", lambda: 2**30)
+    big = CameraConfig(name="big", width_px=16384, height_px=16384)  # the config itself is fine (a SWaP load)
+    message = (r"^camera 'big' \(16384x16384 px\): a frame needs about 45 GiB \(2\.7e8 pixels\), more than the 1 GiB "
+               r"this machine has available; lower width_px and height_px$")
+    with pytest.raises(InputError, match=message):
+        big.check_memory()
+    scene = Scene.from_meshes([wall_x(5.0)])
+    with pytest.raises(InputError, match=message):
+        render_frame(scene, big, POSE0, np.random.default_rng(0))
+    with pytest.raises(InputError, match=r"camera 'camera' \(16384x16384 px\): a frame needs"):
+        CameraConfig(width_px=16384, height_px=16384, k1=0.01)  # inverting the distortion allocates per pixel
+    assert depth_cam().check_memory() == pytest.approx(64 * 48 * 180.0)

@@ -489,3 +489,39 @@ def test_each_point_carries_the_id_of_the_tree_it_hit(small_forest):
     assert np.all(horizontal <= reach * 1.05 + 0.05)  # on that tree, not a neighbour
     assert np.all((cloud.z[trees] >= table.base_z_m[k] - 0.05) & (cloud.z[trees] <= table.base_z_m[k] + table.height_m[k] + 0.05))
     np.testing.assert_allclose(cloud.z[names == "ground"], 0.0, atol=1e-3)  # flat terrain at z = 0
+
+
+# ---- memory ---------------------------------------------------------------------------------------
+def test_a_scan_that_cannot_fit_is_counted_and_refused_before_any_allocation(monkeypatch, room):
+    import tracemalloc
+
+    from uasim import memory
+
+    monkeypatch.setattr(memory, "available_bytes", lambda: 18 * 2**30)
+    tracemalloc.start()
+    cfg = LidarConfig(channels=16, vertical_fov_deg=(-15.0, 15.0), horizontal_resolution_deg=1e-7)
+    assert cfg.beams_per_scan == 16 * 3_600_000_000 and cfg.rays_per_scan == cfg.beams_per_scan
+    message = (r"^lidar 'lidar': a scan needs about 16 TiB \(5\.8e10 rays\), more than the 18 GiB this machine has "
+               r"available; raise horizontal_resolution_deg or lower channels$")
+    with pytest.raises(InputError, match=message):
+        cfg.check_memory()
+    with pytest.raises(InputError, match=message):
+        Lidar(cfg)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 10e6  # counted, not built (building the azimuths took 27 GiB)
+    diverging = dataclasses.replace(cfg, beam_divergence_mrad=3.0, subrays=7)
+    assert diverging.rays_per_scan == 7 * diverging.beams_per_scan
+    with pytest.raises(InputError, match=r"\(4e11 rays\).*; raise horizontal_resolution_deg, or lower channels or subrays$"):
+        diverging.check_memory()
+    rosette = LidarConfig(pattern="rosette", horizontal_fov_deg=38.4, points_per_s=1e12, rate_hz=1.0)
+    with pytest.raises(InputError, match=r"\(1e12 rays\).*; lower points_per_s or raise rate_hz$"):
+        Lidar(rosette)
+    small = LidarConfig(horizontal_resolution_deg=1.0)
+    assert small.check_memory() == pytest.approx(360 * (130.0 + 170.0))
+    assert len(Lidar(small).scan(room, np.eye(4), rng=np.random.default_rng(0))) == 360
+
+
+def test_absurd_resolutions_are_named():
+    with pytest.raises(InputError, match=r"horizontal_resolution_deg 1e-300 gives 3\.6e\+302 azimuths per scan; at most"):
+        LidarConfig(horizontal_resolution_deg=1e-300)

@@ -417,3 +417,53 @@ def test_usdz_package(tmp_path):
     assert UsdUtils.CreateNewUsdzPackage(str(tmp_path / "pkg.usdc"), str(tmp_path / "pkg.usdz"))
     scene = load_scene(tmp_path / "pkg.usdz")
     assert down(scene, [[0, 0]]).t_m[0] == pytest.approx(9.5, abs=MM)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99\n", r"not a valid OBJ file \(a face refers to a vertex that the file does not have\)$"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -5 1 2\n", r"not a valid OBJ file \(a face refers to a vertex that the file does not have\)$"),
+        ("v 0 0\nv 1 0 0\nf 1 2 3\n", r"not a valid OBJ file \("),
+    ],
+)
+def test_malformed_mesh_files_are_named(tmp_path, text, message):
+    from uasim.scenes.files import read_mesh_file, scene_info
+
+    path = tmp_path / "bad.obj"
+    path.write_text(text)
+    for read in (read_mesh_file, scene_info, load_scene):
+        with pytest.raises(InputError, match=r"^cannot open scene '.*bad\.obj': " + message):
+            read(path)
+
+
+def test_scene_info_of_mesh_files(tmp_path):
+    from uasim.scenes.files import scene_info
+
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.creation.box(extents=(2.0, 4.0, 6.0)), node_name="Shed_001")
+    ball = trimesh.creation.icosphere(subdivisions=1)
+    ball.apply_translation((10.0, 0.0, 0.0))
+    scene.add_geometry(ball, node_name="rock")
+    scene.export(tmp_path / "yard.glb")
+    info = scene_info(tmp_path / "yard.glb")
+    assert info["triangles"] == 12 + 80 and info["trees"] == 0 and info["classes"] == {"shed": 12, "rock": 80}
+    assert info["bounds_m"] == pytest.approx([-1.0, -3.0, 11.0, 3.0])  # glTF is Y up: y_enu = -z_gltf
+    assert info["up_axis"] == "Z" and info["density_per_m2"] is None
+    loaded = load_scene(tmp_path / "yard.glb")
+    assert sorted(loaded.class_names) == ["rock", "shed"]
+    with pytest.raises(InputError, match=r"scene '.*yard\.txt' has an unknown format '\.txt'"):
+        scene_info(tmp_path / "yard.txt")
+
+
+def test_a_stage_with_a_missing_reference_is_not_loaded_in_part(tmp_path):
+    from pxr import UsdUtils
+
+    quiet = UsdUtils.CoalescingDiagnosticDelegate()  # noqa: F841 - USD warns as the broken arc is made
+    stage = new_stage(tmp_path / "partial.usda")
+    add_square(stage, "/World/Sq")
+    stage.DefinePrim("/World/Ref").GetReferences().AddReference("./missing.usda")
+    stage.Save()
+    del quiet
+    with pytest.raises(InputError, match=r"reference './missing\.usda' on prim /World/Ref in layer .* does not exist$"):
+        load_scene(tmp_path / "partial.usda")

@@ -1,6 +1,7 @@
 """The shared core: config checks, TOML-to-dataclass, atomic output, frames."""
 
 import math
+import os
 from dataclasses import dataclass
 from typing import Literal
 
@@ -118,3 +119,68 @@ def test_atomic_files_get_ordinary_permissions(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert (target.stat().st_mode & 0o777) == (0o666 & ~mask)
+
+
+# -- seeds, number formatting, bounds ---------------------------------------------------------------
+def test_check_seed_takes_what_int64_stores():
+    from uasim.config import MAX_SEED, check_seed
+
+    assert check_seed("seed", 0) == 0 and check_seed("seed", np.int64(7)) == 7 and check_seed("seed", MAX_SEED) == MAX_SEED
+    for bad, shown in [(2**63, "9223372036854775808"), (-1, "-1"), (10**29, r"1\.00000e\+29"), (True, "True"),
+                       (1.0, r"1\.0"), ("3", "'3'")]:
+        with pytest.raises(InputError, match=rf"seed must be an integer with 0 <= seed < 2\*\*63, got {shown}$"):
+            check_seed("seed", bad)
+    with pytest.raises(InputError, match=r"root_seed in s\.toml must be an integer with 0 <= root_seed < 2\*\*63"):
+        check_seed("root_seed", -1, source="s.toml")
+
+
+def test_messages_show_numbers_readably():
+    from uasim.config import check_finite, format_value
+
+    assert format_value(1e308) == "1e+308" and format_value(np.float64(0.5)) == "0.5" and format_value(np.int32(3)) == "3"
+    assert format_value(10**300) == "1.00000e+300" and format_value(-(10**30)) == "-1.00000e+30"
+    assert format_value(True) == "True" and format_value("a") == "'a'"
+    with pytest.raises(InputError, match=r"^x must be finite, got 1\.00000e\+400$"):
+        check_finite("x", 10**400)  # beyond float range: named, not an OverflowError
+    with pytest.raises(InputError, match=r"^x must be > 0, got -2\.5$"):
+        check_positive("x", np.float64(-2.5))
+    with pytest.raises(InputError, match=r"^x must satisfy 1e-05 <= x <= 1\.0, got 1e-09$"):
+        check_range("x", 1e-9, 1e-5, 1.0)
+
+
+def test_check_inside_bounds_names_the_first_point_outside():
+    from uasim.config import check_inside_bounds
+
+    check_inside_bounds([[0.0, 0.0, 99.0], [10.0, -10.0, 0.0]], (-10, -10, 0, 10, 10, 5), lambda i: f"p{i}")
+    with pytest.raises(InputError, match=r"^p1 \(11\.0, 0\.0, 2\.0\) is outside the scene bounds "
+                                         r"\[-10, -10, 10, 10\] \(xmin, ymin, xmax, ymax in m\)$"):
+        check_inside_bounds([[0, 0, 0], [11, 0, 2], [50, 0, 0]], (-10, -10, 10, 10), lambda i: f"p{i}")
+
+
+# -- memory estimates -------------------------------------------------------------------------------
+def test_available_memory_from_meminfo_else_physical_else_unknown(monkeypatch, tmp_path):
+    from uasim import memory
+
+    have = memory.available_bytes()
+    assert have is not None and have > 0  # Linux: /proc/meminfo MemAvailable
+    monkeypatch.setattr(memory, "_MEMINFO", str(tmp_path / "missing"))
+    physical = memory.available_bytes()
+    assert physical == os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+    def no_sysconf(name):
+        raise ValueError(name)
+
+    monkeypatch.setattr(memory.os, "sysconf", no_sysconf)
+    assert memory.available_bytes() is None
+    assert memory.check_fits("x", 1e30, "rays", 100.0, "less") == 1e32  # unknown memory: no check
+
+
+def test_check_fits_gives_estimate_limit_and_hint(monkeypatch):
+    from uasim import memory
+
+    monkeypatch.setattr(memory, "available_bytes", lambda: 18 * 2**30)
+    assert memory.check_fits("a scan", 1e6, "rays", 200.0, "raise it") == 2e8
+    with pytest.raises(InputError, match=r"^lidar 'v': a scan needs about 27 GiB \(3\.6e9 rays\), more than the 18 GiB "
+                                         r"this machine has available; raise horizontal_resolution_deg$"):
+        memory.check_fits("lidar 'v': a scan", 3.6e9, "rays", 8.0, "raise horizontal_resolution_deg")
+    assert [memory.format_bytes(b) for b in (512, 1536, 27 * 2**30, 5 * 2**40)] == ["512 bytes", "1.5 KiB", "27 GiB", "5 TiB"]

@@ -141,3 +141,17 @@ def test_case_id_names_the_resolved_flight_not_how_it_was_written(tmp_path):
     coarse = FlyConfig(sensors=("generic-2d",), sensor_overrides={"generic-2d": {"horizontal_resolution_deg": 5.0}})
     assert coarse.case_id() != by_name.case_id()
     assert FlyConfig(sensors=("generic-2d-5deg",)).case_id() != coarse.case_id()  # another sensor name
+
+
+def test_what_cannot_fit_in_memory_is_refused_when_the_config_is_built(monkeypatch):
+    from uasim import memory
+
+    monkeypatch.setattr(memory, "available_bytes", lambda: 2**30)
+    with pytest.raises(InputError, match=r"^lidar 'generic-2d': a scan needs about 1006 GiB \(3\.6e9 rays\), more than the "
+                                         r"1 GiB this machine has available; raise horizontal_resolution_deg"):
+        FlyConfig(sensors=("mems-imu", "generic-2d"), sensor_overrides={"generic-2d": {"horizontal_resolution_deg": 1e-7}})
+    with pytest.raises(InputError, match=r"^a forest of 10000 m x 10000 m at 0\.05 trees/m\^2 needs about 1\.6 GiB"):
+        FlyConfig(sensors=("mems-imu", "generic-2d"), forest={"size_m": (10000.0, 10000.0), "density_per_m2": 0.05})
+    camera = FlyConfig(sensors=("mems-imu", "generic-2d", "mv-global-shutter"),
+                       sensor_overrides={"mv-global-shutter": {"width_px": 16384, "height_px": 16384}})
+    assert camera.sensor_configs[2].width_px == 16384  # a camera only counts for its SWaP in a flight

@@ -182,6 +182,7 @@ BAD = [
     ({"samples": 10}, "samples in t.toml applies to the sampled designs"),
     ({"hold": "trees"}, "unknown hold 'trees' in t.toml; choose one of: none, forest, noise"),
     ({"root_seed": -1}, "root_seed in t.toml must be an integer with 0 <= root_seed"),
+    ({"root_seed": 2**63}, r"root_seed in t.toml must be an integer with 0 <= root_seed < 2\*\*63, got 9223372036854775808"),
     ({"replicate": 3}, "unknown key 'replicate' in t.toml; allowed keys: name, root_seed, replicates"),
     ({"base": {"sensor": ["generic-2d"]}}, "unknown key 'sensor' in \\[base\\] of t.toml; allowed keys:"),
     ({"base": {"forest": {"seed": 4}}}, "sets seed; forests are drawn from root_seed"),
