@@ -66,7 +66,8 @@ class ForestConfig:
         object.__setattr__(
             self, "size_m", (check_positive("size_m width", self.size_m[0]), check_positive("size_m depth", self.size_m[1]))
         )
-        object.__setattr__(self, "density_per_m2", check_range("density_per_m2", self.density_per_m2, *DENSITY_RANGE_PER_M2))
+        density = check_range("density_per_m2", self.density_per_m2, *DENSITY_RANGE_PER_M2)
+        object.__setattr__(self, "density_per_m2", density)
         check_choice("process", self.process, _PROCESSES)
         species = tuple(self.species)
         if not species:
@@ -96,8 +97,8 @@ class ForestConfig:
 
     def check_memory(self) -> float:
         """Bytes generating and writing this forest needs (an estimate); InputError if more than available."""
-        return check_fits(f"a forest of {self.size_m[0]:g} m x {self.size_m[1]:g} m at {self.density_per_m2:g} trees/m^2",
-                          self.expected_trees, "trees", _FOREST_BYTES_PER_TREE, "lower size_m or density_per_m2")
+        what = f"a forest of {self.size_m[0]:g} m x {self.size_m[1]:g} m at {self.density_per_m2:g} trees/m^2"
+        return check_fits(what, self.expected_trees, "trees", _FOREST_BYTES_PER_TREE, "lower size_m or density_per_m2")
 
     def process_params(self) -> dict[str, Any]:
         """The parameters of the chosen point process, by the names forestgen.points takes."""
