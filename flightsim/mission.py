@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from uasim.config import check_finite, check_positive, from_mapping, load_toml
+from uasim.flightsim.aircraft import check_airspeed_mps
+from uasim.config import check_finite, check_inside_bounds, check_positive, from_mapping, load_toml
 from uasim.errors import InputError
 
 __all__ = ["ALTITUDE_MARGIN_M", "MISSION_DIR", "Mission", "SurveyConfig", "default_mission", "lawnmower", "list_missions", "load_mission"]
@@ -64,8 +65,8 @@ def _as_points(name: str, value, allow_empty: bool = False) -> tuple[tuple[float
 class Mission:
     """A waypoint mission in the world frame (ENU, metres).
 
-    ``waypoints_m``: (x, y, z) points in order. ``airspeed_mps``: commanded true airspeed, ``None``
-    for the aircraft's cruise airspeed. ``return_to_origin``: fly back to the start at the end.
+    ``waypoints_m``: (x, y, z) points in order. ``airspeed_mps``: commanded true airspeed, m/s, at most
+    :data:`uasim.flightsim.aircraft.MAX_AIRSPEED_MPS` (100), ``None`` for the aircraft's cruise airspeed. ``return_to_origin``: fly back to the start at the end.
     ``acceptance_radius_m``: horizontal distance at which a waypoint counts as reached.
     ``start_m``: the start position; ``None`` starts at the first waypoint. ``start_heading_deg``:
     initial heading, counter-clockwise from east; ``None`` points at the first target.
@@ -91,7 +92,7 @@ class Mission:
         pts = _as_points("waypoints_m", self.waypoints_m)
         object.__setattr__(self, "waypoints_m", pts)
         if self.airspeed_mps is not None:
-            object.__setattr__(self, "airspeed_mps", check_positive("airspeed_mps", self.airspeed_mps))
+            object.__setattr__(self, "airspeed_mps", check_airspeed_mps("airspeed_mps", self.airspeed_mps))
         if not isinstance(self.return_to_origin, bool):
             raise InputError(f"return_to_origin must be true or false, got {self.return_to_origin!r}")
         object.__setattr__(self, "acceptance_radius_m", check_positive("acceptance_radius_m", self.acceptance_radius_m))
@@ -189,16 +190,8 @@ class Mission:
         ``bounds_m`` is ``(xmin, ymin, xmax, ymax)`` or ``(xmin, ymin, zmin, xmax, ymax, zmax)``
         in metres; only x and y are checked (flying above the scene's top is allowed).
         """
-        b = np.asarray(bounds_m, dtype=float).reshape(-1)
-        if b.size == 6:
-            b = b[[0, 1, 3, 4]]
-        if b.size != 4 or not np.all(np.isfinite(b)):
-            raise InputError(f"bounds_m must be (xmin, ymin, xmax, ymax) in metres, got {bounds_m!r}")
-        xmin, ymin, xmax, ymax = b.tolist()
-        shown = f"[{xmin:g}, {ymin:g}, {xmax:g}, {ymax:g}] (xmin, ymin, xmax, ymax in m)"
-        for label, (x, y, z) in self._labelled_points():
-            if not (xmin <= x <= xmax and ymin <= y <= ymax):
-                raise InputError(f"{label} ({x!r}, {y!r}, {z!r}) is outside the scene bounds {shown}")
+        labelled = self._labelled_points()
+        check_inside_bounds([p for _, p in labelled], bounds_m, lambda i: labelled[i][0])
 
 
 def _is_numeric_seq(value) -> bool:

@@ -9,12 +9,19 @@ from typing import Any
 
 import numpy as np
 
-from uasim.config import check_choice, check_positive, check_range, from_mapping, load_toml
+from uasim.config import check_choice, check_positive, check_range, check_seed, from_mapping, load_toml
 from uasim.errors import InputError
+from uasim.memory import check_fits
 
-__all__ = ["Forest", "ForestConfig", "TreeTable", "forest_config_from_file", "generate_forest"]
+__all__ = ["DENSITY_RANGE_PER_M2", "Forest", "ForestConfig", "TreeTable", "forest_config_from_file", "generate_forest"]
 
 _PROCESSES = ("cells", "poisson", "thomas", "matern-hardcore")
+# Densities a forest may have, trees/m^2: from a tree per 10 ha to a tree per square metre.
+DENSITY_RANGE_PER_M2 = (1e-5, 1.0)
+# Memory of generating a forest and writing it, for ForestConfig.check_memory, bytes per tree. Measured
+# as the peak RSS growth of generate_forest + write_usd in a fresh process (0.8 and 3.2 million trees of
+# the cells process): 315 B/tree more per tree written as .usda text, 200 as .usdc; rounded up.
+_FOREST_BYTES_PER_TREE = 350.0
 
 
 @dataclass(frozen=True)
@@ -22,7 +29,8 @@ class ForestConfig:
     """Everything that defines a generated forest. The region is centred on the origin.
 
     size_m: (width east-west, depth north-south) of the region, metres.
-    density_per_m2: mean tree density lambda, trees/m^2 (the paper: 1e-5 to 1e-2, default 1e-3).
+    density_per_m2: mean tree density lambda, trees/m^2, from 1e-5 (a tree per 10 ha) to 1 (a tree per
+        square metre); the paper spans 1e-5 to 1e-2, default 1e-3.
     process: point process, one of cells (the paper's), poisson, thomas, matern-hardcore.
     species: tree species, assigned to trees uniformly at random.
     seed: root seed; every random stream of the generator is spawned from it.
@@ -58,7 +66,8 @@ class ForestConfig:
         object.__setattr__(
             self, "size_m", (check_positive("size_m width", self.size_m[0]), check_positive("size_m depth", self.size_m[1]))
         )
-        check_positive("density_per_m2", self.density_per_m2)
+        density = check_range("density_per_m2", self.density_per_m2, *DENSITY_RANGE_PER_M2)
+        object.__setattr__(self, "density_per_m2", density)
         check_choice("process", self.process, _PROCESSES)
         species = tuple(self.species)
         if not species:
@@ -66,8 +75,7 @@ class ForestConfig:
         for name in species:
             get_species(name)
         object.__setattr__(self, "species", species)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise InputError(f"seed must be an integer >= 0, got {self.seed!r}")
+        object.__setattr__(self, "seed", check_seed("seed", self.seed))
         for name in ("cell_size_m", "children_per_parent", "cluster_sigma_m", "min_distance_m",
                      "terrain_feature_m", "terrain_resolution_m"):
             check_positive(name, getattr(self, name))
@@ -81,6 +89,16 @@ class ForestConfig:
         """(xmin, ymin, xmax, ymax) of the region, metres."""
         w, d = self.size_m
         return (-w / 2, -d / 2, w / 2, d / 2)
+
+    @property
+    def expected_trees(self) -> float:
+        """Mean tree count: density_per_m2 x the region's area (before a density map or clearing thins it)."""
+        return self.density_per_m2 * self.size_m[0] * self.size_m[1]
+
+    def check_memory(self) -> float:
+        """Bytes generating and writing this forest needs (an estimate); InputError if more than available."""
+        what = f"a forest of {self.size_m[0]:g} m x {self.size_m[1]:g} m at {self.density_per_m2:g} trees/m^2"
+        return check_fits(what, self.expected_trees, "trees", _FOREST_BYTES_PER_TREE, "lower size_m or density_per_m2")
 
     def process_params(self) -> dict[str, Any]:
         """The parameters of the chosen point process, by the names forestgen.points takes."""
@@ -162,6 +180,7 @@ def generate_forest(config: ForestConfig) -> Forest:
     from uasim.forestgen.species import get_species
     from uasim.forestgen.terrain import make_terrain
 
+    config.check_memory()
     rng_pos, rng_thin, rng_species, rng_size, rng_yaw, rng_terrain = (
         np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(6)
     )
