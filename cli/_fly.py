@@ -22,7 +22,7 @@ import click
               help="Obstacle avoidance on the vehicle's map [default: receding-horizon].")
 @click.option("--feasibility", is_flag=True,
               help="First ask the feasibility reference whether any path through the mission exists.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--quiet", is_flag=True, help="No progress on stderr.")
 @click.option("-o", "--output", "output", default=None, type=click.Path(file_okay=False),
               help="Report folder [default: runs/<timestamp>].")
 def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_seed, avoidance, feasibility, quiet,
@@ -31,8 +31,8 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
     import time
     from pathlib import Path
 
+    from uasim.cli._progress import PhaseReporter
     from uasim.errors import InputError
-    from uasim.pipeline import DEFAULT_SENSORS, FlyConfig, run_flight, write_flight_outputs
 
     out = Path(output) if output else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     if out.exists() and not out.is_dir():
@@ -42,20 +42,17 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
         sim["guidance"] = {"lateral": guidance}
     if avoidance is not None:
         sim["avoidance"] = {"enabled": False} if avoidance == "none" else {"method": avoidance}
-    config = FlyConfig(scene=scene, mission=mission, aircraft=aircraft,
-                       sensors=tuple(sensors) if sensors else DEFAULT_SENSORS, seed=seed,
-                       forest_seed=forest_seed, noise_seed=noise_seed, sim=sim or None, feasibility=feasibility)
-    if out == Path("runs") / out.name:
-        out.parent.mkdir(exist_ok=True)
+    with PhaseReporter(enabled=not quiet) as phase:
+        phase("checking the inputs")  # imports, and every name and file resolved (a bad one ends here, silently)
+        from uasim.pipeline import DEFAULT_SENSORS, FlyConfig, run_flight, write_flight_outputs
 
-    if quiet:
-        run = run_flight(config)
-    else:
-        from uasim.cli._progress import LazyProgress
-
-        with LazyProgress(1000, "flying") as bar:
-            run = run_flight(config, progress=bar.fraction)
-    write_flight_outputs(run, out)
+        config = FlyConfig(scene=scene, mission=mission, aircraft=aircraft,
+                           sensors=tuple(sensors) if sensors else DEFAULT_SENSORS, seed=seed,
+                           forest_seed=forest_seed, noise_seed=noise_seed, sim=sim or None, feasibility=feasibility)
+        if out == Path("runs") / out.name:
+            out.parent.mkdir(exist_ok=True)
+        run = run_flight(config, phase=phase)
+        write_flight_outputs(run, out, phase=phase)
     s = run.summary
     click.echo(f"outcome            {s['outcome']}")
     click.echo(f"waypoints          {s['waypoints_reached']}/{s['waypoints_total']}")

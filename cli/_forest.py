@@ -28,8 +28,9 @@ def forest() -> None:
 @click.option("--config", "config_path", default=None, type=click.Path(dir_okay=False),
               help="TOML file with the same fields (size_m, density_per_m2, process, species, seed, ...); flags win.")
 @click.option("--json", "as_json", is_flag=True, help="Print the scene summary as JSON.")
+@click.option("--quiet", is_flag=True, help="No progress on stderr.")
 def generate(output, size, density, process, species, seed, density_map, clearing_radius, terrain_relief,
-             config_path, as_json) -> None:
+             config_path, as_json, quiet) -> None:
     """Generate a forest and write it as a USD scene."""
     from uasim.forestgen.forest import forest_config_from_file, generate_forest
     from uasim.forestgen.usd import scene_info, write_usd
@@ -45,11 +46,14 @@ def generate(output, size, density, process, species, seed, density_map, clearin
         clearing_radius_m=clearing_radius,
         terrain_relief_m=terrain_relief,
     )
+    from uasim.cli._progress import PhaseReporter
     from uasim.fileio import check_parent_writable
 
     check_parent_writable(output)
-    write_usd(generate_forest(config), output)
-    info = scene_info(output)
+    with PhaseReporter(enabled=not quiet) as phase:
+        write_usd(generate_forest(config, phase=phase), output, phase=phase)
+        phase("reading the scene summary back")
+        info = scene_info(output)
     click.echo(json.dumps(info, indent=2) if as_json else format_info(info))
 
 

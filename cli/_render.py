@@ -15,8 +15,9 @@ import click
 @click.option("--frame", type=click.Choice(["world", "sensor"]), default="world", show_default=True,
               help="Coordinates of LIDAR points.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Root random seed.")
+@click.option("--quiet", is_flag=True, help="No progress on stderr.")
 @click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
-def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, out_dir):
+def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, quiet, out_dir):
     """Render sensors in SCENE (USD, OBJ, PLY, GLB) at --pose, or along --trajectory at --rate."""
     from uasim.scenes.render import load_trajectory_frames, parse_pose, render as render_scene
     from uasim.errors import InputError
@@ -31,16 +32,11 @@ def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, out_
         if rate_hz is not None:
             raise InputError("--rate applies to --trajectory only")
         poses, times_s = parse_pose(pose)[None], [0.0]
-    if len(poses) > 1:
-        total = len(poses) * len(sensors)
-        from uasim.cli._progress import LazyProgress
+    from uasim.cli._progress import PhaseReporter
 
-        with LazyProgress(total, "rendering") as bar:
-            written = render_scene(scene, poses=poses, times_s=times_s, sensors=list(sensors), out_dir=out_dir,
-                                   formats=formats, frame=frame, seed=seed, progress=bar.update)
-    else:
+    with PhaseReporter(enabled=not quiet) as phase:
         written = render_scene(scene, poses=poses, times_s=times_s, sensors=list(sensors), out_dir=out_dir,
-                               formats=formats, frame=frame, seed=seed)
+                               formats=formats, frame=frame, seed=seed, phase=phase)
     for name, paths in written.items():
         if len(poses) > 1:  # one folder per sensor
             click.echo(f"{name}: {len(poses)} frames in {paths[0] if len(paths) == 1 else paths[0].parent}")

@@ -61,7 +61,7 @@ def run(sweep_file, output, workers, scheduler, quiet) -> None:
         if bar is None:
             bar = click.progressbar(length=total, label="flights", show_eta=True, show_pos=True,
                                     item_show_func=lambda _: f"{state['ok']}/{state['done']} completed",
-                                    file=click.get_text_stream("stderr"))
+                                    file=sys.stderr)
             bar.__enter__()
         bar.update(done - bar.pos)
 
@@ -111,7 +111,7 @@ def report(sweep_dir) -> None:
 @click.argument("run_id", type=int)
 @click.option("-o", "--output", "output", required=True, type=click.Path(file_okay=False),
               help="Report folder of the flight (as 'uasim fly -o').")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--quiet", is_flag=True, help="No progress on stderr.")
 def replay(sweep_dir, run_id, output, quiet) -> None:
     """Fly run RUN_ID of the sweep in DIR again and write its full flight report (map.png, ...)."""
     from pathlib import Path
@@ -119,14 +119,11 @@ def replay(sweep_dir, run_id, output, quiet) -> None:
     from uasim.pipeline import run_flight, write_flight_outputs
     from uasim.sweep.engine import planned_config
 
-    config = planned_config(Path(sweep_dir), run_id)
-    if quiet:
-        run_ = run_flight(config)
-    else:
-        from uasim.cli._progress import LazyProgress
+    from uasim.cli._progress import PhaseReporter
 
-        with LazyProgress(1000, f"run {run_id}") as bar:
-            run_ = run_flight(config, progress=bar.fraction)
-    write_flight_outputs(run_, output)
+    config = planned_config(Path(sweep_dir), run_id)
+    with PhaseReporter(enabled=not quiet) as phase:
+        run_ = run_flight(config, phase=phase)
+        write_flight_outputs(run_, output, phase=phase)
     click.echo(f"outcome        {run_.summary['outcome']}")
     click.echo(f"report         {Path(output) / 'summary.json'} (map.png, power.png, trajectory.csv)")

@@ -11,6 +11,7 @@ import numpy as np
 
 from uasim.config import check_choice, check_positive, check_range, from_mapping, load_toml
 from uasim.errors import InputError
+from uasim.progress import Phase, no_phase
 
 __all__ = ["Forest", "ForestConfig", "TreeTable", "forest_config_from_file", "generate_forest"]
 
@@ -152,11 +153,12 @@ class Forest:
     scale_z: np.ndarray = field(repr=False)
 
 
-def generate_forest(config: ForestConfig) -> Forest:
+def generate_forest(config: ForestConfig, *, phase: Phase | None = None) -> Forest:
     """Generate the forest ``config`` describes; the same config gives the same forest, bit for bit.
 
     Random streams (positions, species, sizes, yaw, terrain) are spawned from ``SeedSequence(config.seed)``
-    so changing, say, the species list does not move the trees.
+    so changing, say, the species list does not move the trees. ``phase`` (:mod:`uasim.progress`) is told
+    "placing trees" (total 1.0: the fraction of the region walked) and "sizing trees, shaping the terrain".
     """
     from uasim.forestgen.points import generate_positions, thin
     from uasim.forestgen.species import get_species
@@ -165,14 +167,17 @@ def generate_forest(config: ForestConfig) -> Forest:
     rng_pos, rng_thin, rng_species, rng_size, rng_yaw, rng_terrain = (
         np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(6)
     )
+    phase = phase or no_phase
     bounds = config.bounds_m
-    xy = generate_positions(rng_pos, config.process, bounds, config.density_per_m2, **config.process_params())
+    xy = generate_positions(rng_pos, config.process, bounds, config.density_per_m2,
+                            progress=phase("placing trees", 1.0), **config.process_params())
     if config.density_map is not None:
         xy = thin(rng_thin, xy, config.density_map, bounds, density_per_m2=config.density_per_m2)
     if config.clearing_radius_m > 0:
         xy = xy[np.hypot(xy[:, 0], xy[:, 1]) >= config.clearing_radius_m]
     n = len(xy)
 
+    phase("sizing trees, shaping the terrain")
     names = np.array(config.species)
     which = rng_species.integers(0, len(names), size=n) if len(names) > 1 else np.zeros(n, np.int64)
     s_xy = np.empty(n)

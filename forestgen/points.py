@@ -142,11 +142,13 @@ def _cell_block(
     ncols: int,
     nrows: int,
     density_per_m2: float,
+    progress: Callable[[float], object] | None = None,
 ) -> list[np.ndarray]:
     """Trees of a block of ``ncols x nrows`` equal cells, each with an independent Poisson count.
 
     Cells are numbered row-major; the indices of the non-empty cells are the partial sums of
     Geometric(p) gaps with p = P(K > 0) = 1 - exp(-lambda a), drawn a chunk at a time.
+    ``progress(fraction)`` is called after each chunk with the fraction of the cells walked.
     """
     ncells = ncols * nrows
     if ncells == 0:
@@ -171,6 +173,8 @@ def _cell_block(
             u = rng.random((cell.size, 2))
             out.append(np.column_stack((x0_m + (col + u[:, 0]) * cell_w_m, y0_m + (row + u[:, 1]) * cell_h_m)))
             last = int(idx[-1])
+        if progress is not None:
+            progress(1.0 if done else (last + 1) / ncells)
         if done:
             return out
 
@@ -181,6 +185,7 @@ def cells(
     density_per_m2: float,
     *,
     cell_size_m: float = 0.5,
+    progress: Callable[[float], object] | None = None,
 ) -> np.ndarray:
     """The paper's cell method (Section III.A, eq. 1): per-cell Poisson counts, uniform inside the cell.
 
@@ -206,6 +211,7 @@ def cells(
         bounds_m: (xmin_m, ymin_m, xmax_m, ymax_m) of the region, metres.
         density_per_m2: intensity lambda, trees per square metre, > 0.
         cell_size_m: cell side, metres, > 0.
+        progress: called with the fraction of the region's cells walked, after each chunk.
 
     Returns:
         (N, 2) float64 tree positions, metres.
@@ -224,7 +230,7 @@ def cells(
     if (nx + 1) * (ny + 1) > 2**62:
         raise InputError(f"cell_size_m = {cell_size_m!r} is too small for a {width:g} m x {height:g} m region")
     east_x0, north_y0 = b[0] + nx * size, b[1] + ny * size
-    parts = _cell_block(rng, b[0], b[1], size, size, nx, ny, lam)
+    parts = _cell_block(rng, b[0], b[1], size, size, nx, ny, lam, progress)
     if rest_x:
         parts += _cell_block(rng, east_x0, b[1], rest_x, size, 1, ny, lam)
     if rest_y:
@@ -529,13 +535,15 @@ def generate_positions(
     density_per_m2: float,
     *,
     density_map: DensityMap | None = None,
+    progress: Callable[[float], object] | None = None,
     **params: Any,
 ) -> np.ndarray:
     """Tree positions (N, 2), metres, from the point process named ``process`` (one of ``PROCESSES``).
 
     ``params`` are that process's keyword parameters (``cell_size_m``; ``children_per_parent``,
     ``cluster_sigma_m``; ``min_distance_m``). With a ``density_map`` the pattern is generated at
-    ``density_per_m2`` and then thinned by :func:`thin`.
+    ``density_per_m2`` and then thinned by :func:`thin`. ``progress(fraction)`` is called as the
+    pattern is drawn (the cells process, chunk by chunk) and with 1.0 once it is.
     """
     check_choice("process", process, PROCESSES)
     allowed = _PARAMS[process]
@@ -545,7 +553,11 @@ def generate_positions(
                 f"unknown parameter {name!r} for process {process!r}; "
                 f"allowed: {', '.join(allowed) if allowed else 'none'}"
             )
+    if process == "cells":  # the one process that walks the region in chunks
+        params["progress"] = progress
     xy = _FUNCTIONS[process](rng, bounds_m, density_per_m2, **params)
     if density_map is not None:
         xy = thin(rng, xy, density_map, bounds_m, density_per_m2=density_per_m2)
+    if progress is not None:
+        progress(1.0)
     return xy

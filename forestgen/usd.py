@@ -18,6 +18,7 @@ import numpy as np
 from uasim import __version__
 from uasim.errors import InputError
 from uasim.fileio import atomic_path
+from uasim.progress import Phase, no_phase
 
 __all__ = ["USD_SUFFIXES", "read_tree_table", "scene_info", "validate_stage", "write_usd"]
 
@@ -112,17 +113,21 @@ def _light_rotation(azimuth_deg: float, elevation_deg: float):
     return (0.0, 90.0 - elevation_deg, azimuth_deg)
 
 
-def write_usd(forest, path: str | os.PathLike) -> Path:
+def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) -> Path:
     """Write ``forest`` (a :class:`uasim.forestgen.Forest`) to ``path`` (.usda text, .usdc or .usd binary).
 
     The file is written to a temporary sibling and renamed, so a failure leaves nothing behind. The
-    same forest gives a byte-identical file.
+    same forest gives a byte-identical file. ``phase`` (:mod:`uasim.progress`) is told "building
+    meshes" (the stage, terrain and tree prototypes) and "writing <file name>" (the instancer's
+    arrays and the file).
     """
     Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, Vt = _pxr()
     from uasim.forestgen.species import get_species
 
     path = Path(path)
     _check_suffix(path)
+    phase = phase or no_phase
+    phase("building meshes")
     config, table, terrain = forest.config, forest.table, forest.terrain
     with atomic_path(path) as tmp:
         args = {"format": "usdc"} if path.suffix.lower() == ".usd" else {}
@@ -194,6 +199,7 @@ def write_usd(forest, path: str | os.PathLike) -> Path:
             proto_paths.append(ppath)
         instancer.CreatePrototypesRel().SetTargets([Sdf.Path(p) for p in proto_paths])
 
+        phase(f"writing {path.name}")
         n = len(table)
         names = np.array(config.species)
         order = np.argsort(names)

@@ -30,6 +30,7 @@ from uasim.config import check_choice, check_positive
 from uasim.errors import InputError
 from uasim.fileio import atomic_dir
 from uasim.frames import world_from_body
+from uasim.progress import Advance, Phase, no_phase
 
 __all__ = ["PoseTrack", "parse_pose", "render", "trajectory_frames", "load_trajectory_frames"]
 
@@ -158,6 +159,20 @@ def _check_sensors(sensors) -> list:
     return configs
 
 
+def _frame_counter(advance: Advance, progress: Callable[[int], None] | None) -> Callable[[int], None]:
+    """``frame_done(n)`` after ``n`` more frames: the phase's count goes on and ``progress(n)`` is called."""
+    done = 0
+
+    def frame_done(n: int) -> None:
+        nonlocal done
+        done += n
+        advance(done)
+        if progress is not None:
+            progress(n)
+
+    return frame_done
+
+
 def render(
     scene_path: str | os.PathLike,
     *,
@@ -169,13 +184,15 @@ def render(
     frame: str = "world",
     seed: int = 0,
     progress: Callable[[int], None] | None = None,
+    phase: Phase | None = None,
 ) -> dict[str, list[Path]]:
     """Render every sensor at ``poses`` (T, 4, 4) world_from_body and ``times_s`` (T,) seconds.
 
     ``sensors``: configs (or names / paths for :func:`uasim.scenes.load_sensor`). ``formats``: point-cloud
     formats of LIDAR output ("ply", "kitti", "las"). ``frame``: LIDAR points in "world" or "sensor"
-    coordinates. ``progress(n)`` is called with the number of frames just finished. Returns
-    ``{sensor name: [written paths]}`` (a camera's entry is its folder).
+    coordinates. ``progress(n)`` is called with the number of frames just finished. ``phase``
+    (:mod:`uasim.progress`) is told "loading the scene" and "rendering <sensor name>" (total: the
+    frames). Returns ``{sensor name: [written paths]}`` (a camera's entry is its folder).
     """
     from uasim.scenes.lidar import Lidar
 
@@ -199,6 +216,8 @@ def render(
 
     from uasim.scenes.loading import load_scene
 
+    phase = phase or no_phase
+    phase("loading the scene")
     scene = load_scene(scene_path)
     children = np.random.SeedSequence(int(seed)).spawn(len(configs))
     single = len(poses) == 1
@@ -207,6 +226,7 @@ def render(
     written: dict[str, list[Path]] = {}
     with atomic_dir(out_dir) as tmp:
         for cfg, child in zip(configs, children):
+            frame_done = _frame_counter(phase(f"rendering {cfg.name}", len(poses)), progress)
             if cfg.type == "lidar":
                 lidar = Lidar(cfg)
                 paths: list[Path] = []
@@ -220,12 +240,11 @@ def render(
                         target.parent.mkdir(parents=True, exist_ok=True)
                         write_point_cloud(target, cloud, fmt)
                         paths.append(out_dir / target.relative_to(tmp))
-                    if progress is not None:
-                        progress(1)
+                    frame_done(1)
                 written[cfg.name] = paths
             else:
                 from uasim.scenes.camera_io import write_camera_frames
 
-                write_camera_frames(scene, cfg, poses, times_s, tmp / cfg.name, np.random.default_rng(child), progress)
+                write_camera_frames(scene, cfg, poses, times_s, tmp / cfg.name, np.random.default_rng(child), frame_done)
                 written[cfg.name] = [out_dir / cfg.name]
     return written

@@ -24,4 +24,37 @@ import numba  # noqa: E402
 if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "omp"
 
-__all__ = ["numba"]
+__all__ = ["numba", "watch_compiles"]
+
+
+class _CompileListener(numba.core.event.Listener):
+    """Calls ``on_start()`` when numba starts compiling and ``on_end()`` when the outermost compile ends."""
+
+    def __init__(self, on_start, on_end) -> None:
+        self._on_start, self._on_end = on_start, on_end
+        self._depth = 0
+
+    def on_start(self, event) -> None:
+        self._depth += 1
+        if self._depth == 1:
+            self._on_start()
+
+    def on_end(self, event) -> None:
+        if self._depth == 0:  # registered while a compile was under way: its start was not seen
+            return
+        self._depth -= 1
+        if self._depth == 0:
+            self._on_end()
+
+
+def watch_compiles(on_start, on_end):
+    """Register callbacks for numba's compiles; returns the function that unregisters them.
+
+    ``on_start()`` runs when numba starts compiling a kernel, ``on_end()`` when that compile (with the
+    kernels it compiles in turn) ends. Loading a kernel from numba's cache is not a compile, so the
+    callbacks run only while the cache is cold (the first run, or after a kernel's source changed).
+    They run in the compiling thread.
+    """
+    listener = _CompileListener(on_start, on_end)
+    numba.core.event.register("numba:compile", listener)
+    return lambda: numba.core.event.unregister("numba:compile", listener)

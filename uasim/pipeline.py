@@ -29,6 +29,7 @@ import numpy as np
 
 from uasim import __version__
 from uasim.errors import InputError
+from uasim.progress import Phase, no_phase, renamed
 
 __all__ = [
     "DEFAULT_SENSORS",
@@ -547,26 +548,36 @@ def _collision_report(scene, result, obstacle_band_m: float, near_m: float) -> d
     }
 
 
-def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = None) -> FlightRun:
-    """Fly ``config``: build or load the scene, place the sensors, simulate, and summarise."""
-    from uasim.forestgen.forest import generate_forest
-    from uasim.forestgen.usd import write_usd
-    from uasim.scenes.loading import load_scene
+def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = None,
+               phase: Phase | None = None) -> FlightRun:
+    """Fly ``config``: build or load the scene, place the sensors, simulate, and summarise.
 
+    ``progress(fraction)``: the flight's progress, about once per simulated second. ``phase``: the
+    :mod:`uasim.progress` callback, told "generating the forest" (without a scene file), "preparing the
+    geometry" (loading the scene and building its ray-casting geometry along the route), "checking
+    feasibility" (with ``feasibility=True``), "flying" (total 1.0, the fraction flown) and "summarising
+    the flight".
+    """
     if not isinstance(config, FlyConfig):
         raise InputError(f"config must be a FlyConfig, got {type(config).__name__}")
+    phase = phase or no_phase
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="uasim-forest-") as tmp:
         forest_bytes = None
-        if config.scene is not None:
-            scene = load_scene(config.scene)
-        else:
+        if config.scene is None:
+            from uasim.forestgen.forest import generate_forest
+            from uasim.forestgen.usd import write_usd
+
             generated = Path(tmp) / "forest.usdc"
-            write_usd(generate_forest(config.forest_config), generated)
+            forest_phase = renamed(phase, "generating the forest")
+            write_usd(generate_forest(config.forest_config, phase=forest_phase), generated, phase=forest_phase)
             forest_bytes = generated.read_bytes()
-            scene = load_scene(generated)
+        phase("preparing the geometry")
+        from uasim.scenes.loading import load_scene
+
+        scene = load_scene(config.scene if config.scene is not None else generated)
         setup_s = time.perf_counter() - t0
-        run = _fly(config, scene, forest_bytes, progress)
+        run = _fly(config, scene, forest_bytes, progress, phase)
     run.timings_s["setup"] = setup_s
     return run
 
@@ -628,7 +639,7 @@ def _feasibility(config: FlyConfig, scene):
     return reference
 
 
-def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
+def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> FlightRun:
     from uasim.flightsim.oracle import OracleConfig, OracleSensor
     from uasim.flightsim.protocols import SensorLoad
     from uasim.flightsim.simulate import simulate
@@ -654,16 +665,25 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress) -> FlightRun:
     prepare_s = time.perf_counter() - t0
     reference = None
     if config.feasibility:
+        phase("checking feasibility")
         t1 = time.perf_counter()
         reference = _feasibility(config, scene)
         feasibility_s = time.perf_counter() - t1
         t0 += feasibility_s
+    flown = phase("flying", 1.0)
+
+    def report(fraction: float) -> None:
+        flown(fraction)
+        if progress is not None:
+            progress(fraction)
+
     result = simulate(
         aircraft, mission, range_sensors=range_sensors, loads=loads, nav_sensors=nav, clearance=scene,
         config=config.sim_config, rng=np.random.default_rng(sensor_seq), wind_rng=np.random.default_rng(wind_seq),
-        progress=progress,
+        progress=report,
     )
     flight_s = time.perf_counter() - t0
+    phase("summarising the flight")
     range_m = max((s.range_max_m for s in range_sensors), default=0.0)
     summary = dict(result.summary())
     summary["map"] = _map_statistics(scene.tree_table, result.trajectory, result.lidar_hits_w, range_m)
@@ -823,16 +843,18 @@ def _json_default(value):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def write_flight_outputs(run: FlightRun, out_dir: str | Path) -> Path:
+def write_flight_outputs(run: FlightRun, out_dir: str | Path, *, phase: Phase | None = None) -> Path:
     """Write summary.json, trajectory.csv, lidar_map.ply, map.png, power.png, one CSV per IMU/GNSS
     (``<sensor name>.csv``) and forest.usdc when the forest was generated.
 
-    Everything goes to a temporary folder first and is moved into ``out_dir`` at the end.
+    Everything goes to a temporary folder first and is moved into ``out_dir`` at the end. ``phase``
+    (:mod:`uasim.progress`) is told "writing outputs".
     """
     from uasim.flightsim.trajectory import write_trajectory_csv
     from uasim.fileio import atomic_dir
     from uasim.plots import plot_map, plot_power
 
+    (phase or no_phase)("writing outputs")
     out_dir = Path(out_dir)
     with atomic_dir(out_dir) as tmp:
         (tmp / "summary.json").write_text(json.dumps(run.summary, indent=2, default=_json_default) + "\n")

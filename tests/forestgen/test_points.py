@@ -477,3 +477,17 @@ def test_thin_bad_image_files(tmp_path):
     gray_rgb = tmp_path / "gray_rgb.png"
     assert cv2.imwrite(str(gray_rgb), np.full((2, 2, 3), 255, dtype=np.uint8))
     np.testing.assert_array_equal(P.thin(gen(0), XY, gray_rgb, B, density_per_m2=1.0), XY)
+
+
+def test_cells_reports_the_fraction_walked_chunk_by_chunk(monkeypatch):
+    monkeypatch.setattr(P, "_CELL_CHUNK", 64)  # many chunks in a small region
+    bounds = (0.0, 0.0, 40.0, 30.0)
+    seen: list[float] = []
+    xy = P.generate_positions(np.random.default_rng(3), "cells", bounds, 0.2, progress=seen.append)
+    assert len(seen) >= 4 and seen[-1] == 1.0
+    assert np.all(np.diff(seen) >= 0) and 0 < seen[0] < 1
+    # Reporting draws nothing: the same trees without a callback.
+    np.testing.assert_array_equal(xy, P.generate_positions(np.random.default_rng(3), "cells", bounds, 0.2))
+    done: list[float] = []
+    P.generate_positions(np.random.default_rng(3), "poisson", bounds, 0.2, progress=done.append)
+    assert done == [1.0]
