@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import click
 
+from uasim.cli._help import PresetsCommand, aircraft_names, mission_names, sensor_names
 
-@click.command()
+
+@click.command(cls=PresetsCommand,
+               presets={"--mission": mission_names, "--aircraft": aircraft_names, "--sensor": sensor_names})
 @click.option("--scene", default=None, type=click.Path(dir_okay=False),
               help="USD scene to fly in [default: generate a 1 km forest at 0.001 trees/m^2].")
 @click.option("--mission", default=None, help="Mission TOML file or shipped mission name [default: a 200 m loop].")

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import click
 
+from uasim.cli._help import PresetsCommand, render_sensor_names
 
-@click.command("render")
+
+@click.command("render", cls=PresetsCommand, presets={"--sensor": render_sensor_names})
 @click.argument("scene", type=click.Path(dir_okay=False))
 @click.option("--pose", help="X,Y,Z,YAW_DEG[,PITCH_DEG,ROLL_DEG]: one pose (metres, degrees; yaw 0 = east).")
 @click.option("--trajectory", type=click.Path(dir_okay=False), help="A flown trajectory.csv (t_s, x_m, y_m, z_m, psi_rad, ...).")
@@ -16,11 +18,18 @@ import click
               help="Coordinates of LIDAR points.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Root random seed.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
-@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
-def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, quiet, out_dir):
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), help="Output folder.  [required]")
+@click.option("--out", "old_out_dir", hidden=True, type=click.Path(file_okay=False))  # the old name of --output
+def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, quiet, out_dir, old_out_dir):
     """Render sensors in SCENE (USD, OBJ, PLY, GLB) at --pose, or along --trajectory at --rate."""
     from uasim.scenes.render import load_trajectory_frames, parse_pose, render as render_scene
     from uasim.errors import InputError
+
+    if out_dir is None and old_out_dir is None:
+        raise click.MissingParameter(param_hint="'-o' / '--output'", param_type="option")
+    if out_dir is not None and old_out_dir is not None:
+        raise InputError("give the output folder once, as -o/--output (--out is its old name)")
+    out_dir = old_out_dir if out_dir is None else out_dir
 
     if (pose is None) == (trajectory is None):
         raise InputError("give exactly one of --pose or --trajectory")

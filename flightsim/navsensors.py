@@ -48,6 +48,7 @@ __all__ = [
     "body_rates_and_specific_force",
     "list_presets",
     "load_nav_sensor",
+    "preset_names",
 ]
 
 MICRO_G_MPS2 = 1e-6 * G0_MPS2
@@ -168,7 +169,8 @@ def _preset_dir():
     return resources.files("uasim.flightsim") / "data" / "sensors"
 
 
-def _preset_names() -> list[str]:
+def preset_names() -> list[str]:
+    """Names of the IMU, GNSS and oracle presets (``flightsim/data/sensors/*.toml``), sorted."""
     return sorted(p.name[: -len(".toml")] for p in _preset_dir().iterdir() if p.name.endswith(".toml"))
 
 
@@ -197,7 +199,7 @@ def load_nav_sensor(name_or_path: str | os.PathLike) -> NavSensorConfig:
     if isinstance(name_or_path, os.PathLike) or text.endswith(".toml") or "/" in text or os.sep in text:
         path = Path(text)
         return _from_file(path, str(path))
-    names = _preset_names()
+    names = preset_names()
     if text not in names:
         raise InputError(
             f"unknown navigation sensor {text!r}; choose one of: {', '.join(names)} "
@@ -209,7 +211,7 @@ def load_nav_sensor(name_or_path: str | os.PathLike) -> NavSensorConfig:
 
 def list_presets() -> list[NavSensorConfig]:
     """Every shipped IMU and GNSS preset, sorted by name."""
-    return [load_nav_sensor(name) for name in _preset_names()]
+    return [load_nav_sensor(name) for name in preset_names()]
 
 
 # -- models -----------------------------------------------------------------------------------------

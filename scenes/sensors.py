@@ -85,7 +85,7 @@ def _nav_preset_names() -> list[str]:
     nav = _nav_module()
     if nav is None:
         return []
-    return sorted(str(getattr(cfg, "name", cfg)) for cfg in nav.list_presets())
+    return nav.preset_names()
 
 
 def _all_names_text() -> str:
