@@ -5,7 +5,7 @@ USD and loaded with :func:`uasim.scenes.load_scene`; a 640 x 480 RGB camera (sun
 it at 3 m above the ground.
 
 - ``camera_frames_per_s``: frames / wall time of :func:`uasim.scenes.camera_io.write_camera_frames` (render
-  plus every output file: RGB, depth PNG and NPY, normals, semantic, instance, COCO, JSON, TUM).
+  plus every output file: RGB, depth PNG and NPY, normals, semantic, instance and their previews, COCO, JSON, TUM).
 - ``camera_vs_raw``: median over frames of (time of the raw Open3D calls the frame makes: its
   primary ``cast_rays`` and its shadow-ray ``test_occlusions`` calls, on exactly the arrays and the
   Open3D scene the frame used, recorded while it ran, then timed warm) / (time of

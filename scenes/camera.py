@@ -78,6 +78,13 @@ class CameraConfig:
         datasheet, RMS depth error = z^2 * subpixel / (fx * baseline): Gaussian noise with standard
         deviation ``a * z^2``, ``a = depth_noise_subpixel / (fx * stereo_baseline_m)`` [1/m], added to
         the planar depth. ``depth_noise_subpixel = 0`` (the default) turns the noise off.
+    depth_png_scale_m: metres per count of the 16-bit depth PNGs (0 < scale <= 1; default 0.001, i.e.
+        millimetres). A PNG holds depths up to 65535 counts (65.535 m at the default); a depth beyond
+        that is written as 0, like no depth (the ``.npy`` depth keeps every depth). Use 0.01 for
+        depths up to 655.35 m in centimetres.
+    label_previews: also write 8-bit RGB views of the semantic and instance PNGs (``semantic_preview/``,
+        ``instance_preview/``), which look black in an image viewer (default true; false saves the time
+        of two more PNGs per frame).
     sun_azimuth_deg, sun_elevation_deg: direction toward the sun; azimuth counter-clockwise from +x
         (east) like every yaw in uasim and forestgen's ``/World/Sun``, elevation above the horizon.
         Defaults 210 and 40 (sun behind-right of a camera looking east, afternoon-like shadows).
@@ -115,6 +122,8 @@ class CameraConfig:
     range_max_m: float = 1000.0
     depth_noise_subpixel: float = 0.0
     stereo_baseline_m: float = 0.05
+    depth_png_scale_m: float = 0.001
+    label_previews: bool = True
     sun_azimuth_deg: float | None = None
     sun_elevation_deg: float | None = None
     time_of_day_h: float | None = None
@@ -166,6 +175,7 @@ class CameraConfig:
             )
         set_("depth_noise_subpixel", check_positive("depth_noise_subpixel", self.depth_noise_subpixel, allow_zero=True))
         set_("stereo_baseline_m", check_positive("stereo_baseline_m", self.stereo_baseline_m))
+        set_("depth_png_scale_m", check_range("depth_png_scale_m", self.depth_png_scale_m, 0.0, 1.0, lo_open=True))
         if self.time_of_day_h is not None:
             given = [f for f in ("sun_azimuth_deg", "sun_elevation_deg") if getattr(self, f) is not None]
             if given:
@@ -185,8 +195,9 @@ class CameraConfig:
         set_("day_of_year", int(doy))
         set_("haze_visibility_m", check_positive("haze_visibility_m", self.haze_visibility_m, allow_zero=True))
         set_("exposure_ev", check_range("exposure_ev", self.exposure_ev, -20.0, 20.0))
-        if not isinstance(self.sun_disk, bool):
-            raise InputError(f"sun_disk must be true or false, got {self.sun_disk!r}")
+        for field in ("sun_disk", "label_previews"):
+            if not isinstance(getattr(self, field), bool):
+                raise InputError(f"{field} must be true or false, got {getattr(self, field)!r}")
         if self.has_distortion:
             optical_rays(self)  # raises InputError if the distortion cannot be inverted over the image
 

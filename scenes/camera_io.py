@@ -3,14 +3,23 @@
 :func:`write_camera_frames` renders a camera along poses and writes, into one folder per sensor::
 
     rgb/000000.png          8-bit sRGB (not for a depth_camera)
-    depth/000000.png        16-bit planar depth z in millimetres; 0 = no depth (also beyond 65.535 m)
+    depth/000000.png        16-bit planar depth z in counts of ``depth_png_scale_m`` (default 0.001 m:
+                            millimetres); 0 = no depth, and also beyond 65535 counts (65.535 m at
+                            the default), where the PNG cannot hold it
     depth/000000.npy        float32 planar depth z in metres; 0 = no depth
-    normals/000000.png      8-bit normals in the camera's optical frame (x right, y down, z forward),
-                            stored as round(255 (n + 1) / 2) per channel (R = x); (0, 0, 0) = no surface
+    normals/000000.png      8-bit unit normals in the camera's optical frame (x right, y down,
+                            z forward; the frame of poses.txt, not the world), turned to face the
+                            camera (n . ray <= 0 along the pixel's ray), stored as round(255 (n + 1) / 2)
+                            per channel (R = x, G = y, B = z); (0, 0, 0) = no surface
     semantic/000000.png     16-bit class: 0 = no surface (sky, or beyond range_max_m), k = class k - 1
     instance/000000.png     16-bit instance: 0 = no surface, k = the k-th instance seen in the sequence
-    labels.json             PNG value -> class name; instance PNG value -> instance id, class, tree id,
-                            species
+    semantic_preview/000000.png  8-bit RGB view of the classes (a fixed palette, :func:`semantic_colours`)
+    instance_preview/000000.png  8-bit RGB view of the instances (a colour hashed from the instance id,
+                            :func:`instance_colours`: a tree has the same colour in every sequence);
+                            black = no surface in both; not written with ``label_previews = false``
+    labels.json             PNG value -> class name and preview colour; instance PNG value -> instance
+                            id, class, tree id, species, preview colour; the depth scale and the
+                            normals' frame
     transforms.json         nerfstudio / instant-ngp camera file (OPENCV model)
     poses.txt               TUM trajectory: timestamp tx ty tz qx qy qz qw (optical frame in world)
     annotations.json        COCO instance annotations of the trees (bbox, area, compressed RLE)
@@ -37,16 +46,28 @@ from uasim.scenes.camera import CameraConfig, Frame, render_frame
 from uasim.errors import InputError
 
 __all__ = [
+    "SEMANTIC_PALETTE",
     "InstanceCodes",
     "coco_instances",
     "encode_normals",
+    "instance_colours",
     "nerfstudio_from_opencv",
+    "semantic_colours",
     "tum_line",
     "write_camera_frames",
 ]
 
 _MAX_U16 = 65535
 _GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV optical axes -> OpenGL camera axes
+# Preview colours of semantic classes 0, 1, ... (8-bit sRGB; matplotlib's tab20 palette); classes past
+# the palette get hashed colours like instances.
+SEMANTIC_PALETTE = np.array([
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+    (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207), (174, 199, 232), (255, 187, 120),
+    (152, 223, 138), (255, 152, 150), (197, 176, 213), (196, 156, 148), (247, 182, 210), (199, 199, 199),
+    (219, 219, 141), (158, 218, 229),
+], np.uint8)
+_HASH_MIN = 48  # hashed colour channels lie in 48..255: never black (no surface) nor near it
 
 
 class InstanceCodes:
@@ -92,6 +113,27 @@ class InstanceCodes:
         code_of_uniq = self.codes[np.searchsorted(self.ids, uniq)]
         out[flat_hit] = code_of_uniq[inverse].astype(np.uint16)
         return out.reshape(instance_id.shape)
+
+
+def instance_colours(instance_ids: np.ndarray) -> np.ndarray:
+    """uint8 (N, 3) preview colours of instance ids: three bytes of a 64-bit hash (splitmix64's
+    finaliser) of each id, each scaled into 48..255, so the same id has the same colour everywhere."""
+    z = np.asarray(instance_ids, np.int64).reshape(-1).astype(np.uint64) + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z ^= z >> np.uint64(31)
+    channels = np.stack([(z >> np.uint64(8 * k)) & np.uint64(0xFF) for k in range(3)], axis=1).astype(np.int64)
+    return (_HASH_MIN + channels * (255 - _HASH_MIN) // 255).astype(np.uint8)
+
+
+def semantic_colours(n_classes: int) -> np.ndarray:
+    """uint8 (n_classes + 1, 3): the preview colour of each semantic PNG value (row 0, no surface: black;
+    row k + 1: class k, :data:`SEMANTIC_PALETTE` then hashed colours)."""
+    table = np.zeros((n_classes + 1, 3), np.uint8)
+    k = min(n_classes, len(SEMANTIC_PALETTE))
+    table[1:k + 1] = SEMANTIC_PALETTE[:k]
+    table[k + 1:] = instance_colours(np.arange(k, n_classes))
+    return table
 
 
 def encode_normals(normal_c: np.ndarray, hit: np.ndarray) -> np.ndarray:
@@ -228,7 +270,8 @@ def write_camera_frames(
     poses, times = _check_inputs(config, poses, times_s)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    folders = ["depth", "normals", "semantic", "instance"] + (["rgb"] if config.type == "camera" else [])
+    folders = (["depth", "normals", "semantic", "instance"] + (["rgb"] if config.type == "camera" else [])
+               + (["semantic_preview", "instance_preview"] if config.label_previews else []))
     for name in folders:
         (out / name).mkdir(exist_ok=True)
     png = [cv2.IMWRITE_PNG_COMPRESSION, 1]
@@ -237,6 +280,7 @@ def write_camera_frames(
     codes = InstanceCodes()
     ns_frames, tum, coco_images, coco_annotations = [], [], [], []
     class_names = tuple(getattr(scene, "class_names", ()))
+    semantic_bgr = np.ascontiguousarray(semantic_colours(len(class_names))[:, ::-1])
     tree_class = [i for i, c in enumerate(class_names) if str(c).lower() == "tree"]
     categories: dict[str, int] = {}
     table = getattr(scene, "tree_table", None)
@@ -247,9 +291,9 @@ def write_camera_frames(
     for i, (pose, t_s) in enumerate(zip(poses, times)):
         frame: Frame = render_frame(scene, config, pose, rng)
         stem = f"{i:06d}"
-        depth_mm = np.round(frame.depth_z_m.astype(np.float64) * 1000.0)
-        depth_mm[(depth_mm > _MAX_U16) | ~frame.valid] = 0
-        cv2.imwrite(str(out / "depth" / f"{stem}.png"), depth_mm.astype(np.uint16), png)
+        counts = np.round(frame.depth_z_m.astype(np.float64) / config.depth_png_scale_m)
+        counts[(counts > _MAX_U16) | ~frame.valid] = 0
+        cv2.imwrite(str(out / "depth" / f"{stem}.png"), counts.astype(np.uint16), png)
         np.save(out / "depth" / f"{stem}.npy", frame.depth_z_m.astype(np.float32))
         normals = encode_normals(frame.normal_camera(), frame.hit)
         cv2.imwrite(str(out / "normals" / f"{stem}.png"), normals[..., ::-1], png)
@@ -257,6 +301,11 @@ def write_camera_frames(
         cv2.imwrite(str(out / "semantic" / f"{stem}.png"), semantic, png)
         inst = codes.encode(frame.instance_id, frame.class_id, frame.hit)
         cv2.imwrite(str(out / "instance" / f"{stem}.png"), inst, png)
+        if config.label_previews:
+            cv2.imwrite(str(out / "semantic_preview" / f"{stem}.png"), semantic_bgr[semantic], png)
+            code_bgr = np.zeros((codes.count + 1, 3), np.uint8)  # code -> colour of its instance id (BGR)
+            code_bgr[codes.codes] = instance_colours(codes.ids)[:, ::-1]
+            cv2.imwrite(str(out / "instance_preview" / f"{stem}.png"), code_bgr[inst], png)
         if frame.rgb is not None:
             cv2.imwrite(str(out / "rgb" / f"{stem}.png"), frame.rgb[..., ::-1], png)
 
@@ -292,14 +341,14 @@ def write_camera_frames(
         if progress is not None:
             progress(1)
 
-    _write_json(out / "labels.json", _labels(scene, class_names, codes))
+    _write_json(out / "labels.json", _labels(scene, class_names, codes, config.depth_png_scale_m))
     _write_json(out / "transforms.json", {
         "camera_model": "OPENCV",
         "fl_x": config.fx_px, "fl_y": config.fy_px,
         "cx": config.cx_px + 0.5, "cy": config.cy_px + 0.5,
         "w": config.width_px, "h": config.height_px,
         "k1": config.k1, "k2": config.k2, "p1": config.p1, "p2": config.p2, "k3": config.k3,
-        "depth_unit_scale_factor": 0.001,
+        "depth_unit_scale_factor": config.depth_png_scale_m,
         "frames": ns_frames,
     })
     (out / "poses.txt").write_text(
@@ -316,15 +365,17 @@ def write_camera_frames(
     return len(poses)
 
 
-def _labels(scene, class_names, codes: InstanceCodes) -> dict:
+def _labels(scene, class_names, codes: InstanceCodes, depth_png_scale_m: float) -> dict:
     is_tree, species = _tree_lookup(scene, codes.ids)
+    colours = instance_colours(codes.ids).tolist()
     names = getattr(scene, "instance_names", None)
     order = np.argsort(codes.codes)
     instances = {}
     for row in order:  # one entry per instance seen
         iid = int(codes.ids[row])
         cid = int(codes.first_class[row])
-        entry = {"instance_id": iid, "class": str(class_names[cid]) if 0 <= cid < len(class_names) else ""}
+        entry = {"instance_id": iid, "class": str(class_names[cid]) if 0 <= cid < len(class_names) else "",
+                 "preview_rgb": colours[row]}
         if names is not None:
             try:
                 entry["name"] = str(names[iid])
@@ -334,11 +385,27 @@ def _labels(scene, class_names, codes: InstanceCodes) -> dict:
             entry["tree_id"] = iid
             entry["species"] = str(species[row])
         instances[str(int(codes.codes[row]))] = entry
+    max_m = _MAX_U16 * depth_png_scale_m
     return {
         "semantic": {"0": "none", **{str(k + 1): str(c) for k, c in enumerate(class_names)}},
+        "semantic_preview": {str(k): rgb for k, rgb in enumerate(semantic_colours(len(class_names)).tolist())},
         "instance": {"0": None, **instances},
-        "depth": {"png": "uint16 millimetres of planar depth z, 0 = no depth", "npy": "float32 metres, 0 = no depth"},
-        "normals": "optical frame (x right, y down, z forward), png = round(255 (n + 1) / 2), 0 = no surface",
+        "instance_preview": "semantic_preview/ and instance_preview/ are 8-bit RGB views of the semantic and "
+                            "instance PNGs: semantic_preview maps each semantic value to its colour, each "
+                            "instance's preview_rgb is hashed from its instance id; [0, 0, 0] = no surface",
+        "depth": {
+            "png": f"uint16 planar depth z in counts of png_scale_m metres; 0 = no depth, and also beyond "
+                   f"png_max_m = 65535 counts ({max_m:g} m), which a 16-bit PNG cannot hold",
+            "png_scale_m": depth_png_scale_m,
+            "png_max_m": max_m,
+            "npy": "float32 planar depth z in metres (every depth); 0 = no depth",
+        },
+        "normals": {
+            "frame": "camera optical frame: x right, y down, z forward (the camera of poses.txt; not the world "
+                     "frame, not transforms.json's OpenGL axes); world normal = R_world_from_camera @ n",
+            "facing": "turned to face the camera: n . ray <= 0 along the pixel's ray",
+            "png": "RGB = round(255 (n + 1) / 2) of (x, y, z); n = png / 127.5 - 1; (0, 0, 0) = no surface",
+        },
     }
 
 

@@ -13,7 +13,8 @@ from pycocotools.coco import COCO
 
 from uasim.forestgen.forest import TreeTable
 from uasim.scenes.camera import CameraConfig, optical_rays, render_frame
-from uasim.scenes.camera_io import InstanceCodes, coco_instances, write_camera_frames
+from uasim.scenes.camera_io import (SEMANTIC_PALETTE, InstanceCodes, coco_instances, instance_colours,
+                                    semantic_colours, write_camera_frames)
 from uasim.scenes.materials import Material
 from uasim.scenes.raycast import Scene, SceneMesh
 from uasim.errors import InputError
@@ -99,8 +100,62 @@ def test_frames_images_and_labels(forest, tmp_path):
         normals = read(out / "normals" / f"{stem}.png")[..., ::-1].astype(float)
         decoded = normals / 127.5 - 1.0
         np.testing.assert_allclose(decoded[frame.hit], frame.normal_camera()[frame.hit], atol=1 / 127.5)
+        rays = optical_rays(CAM).reshape(64, 96, 3)  # the normals face the camera: n . ray <= 0
+        assert (np.sum(frame.normal_camera() * rays, axis=-1)[frame.hit] <= 1e-6).all()
     trees = [e for k, e in labels["instance"].items() if e and e["class"] == "tree"]
     assert trees and all(e["tree_id"] == e["instance_id"] and e["species"] in ("conifer", "broadleaf") for e in trees)
+
+
+def test_previews_colours_map_back_to_the_labels(forest, tmp_path):
+    poses, times = poses_along_x(2)
+    write_camera_frames(forest, CAM, poses, times, tmp_path, np.random.default_rng(0))
+    labels = json.loads((tmp_path / "labels.json").read_text())
+    sem_colour = {tuple(rgb): int(v) for v, rgb in labels["semantic_preview"].items()}
+    inst_colour = {tuple(e["preview_rgb"]): int(code) for code, e in labels["instance"].items() if e}
+    assert len(sem_colour) == len(labels["semantic_preview"]) and len(inst_colour) == len(labels["instance"]) - 1
+    assert sem_colour[(0, 0, 0)] == 0 and (0, 0, 0) not in inst_colour
+    for i in range(2):
+        stem = f"{i:06d}"
+        sem, inst = read(tmp_path / "semantic" / f"{stem}.png"), read(tmp_path / "instance" / f"{stem}.png")
+        for kind, values, lookup in (("semantic", sem, sem_colour), ("instance", inst, inst_colour)):
+            preview = read(tmp_path / f"{kind}_preview" / f"{stem}.png")[..., ::-1]  # BGR on disk
+            assert preview.dtype == np.uint8 and preview.shape == sem.shape + (3,)
+            back = np.array([lookup.get(tuple(c), -1) if c.any() else 0 for c in preview.reshape(-1, 3)])
+            np.testing.assert_array_equal(back.reshape(values.shape), values)
+    # The palette is fixed, the instance colours a pure function of the instance id.
+    assert [tuple(c) for c in semantic_colours(2)] == [(0, 0, 0), tuple(SEMANTIC_PALETTE[0]), tuple(SEMANTIC_PALETTE[1])]
+    for e in labels["instance"].values():
+        if e:
+            assert e["preview_rgb"] == instance_colours(np.array([e["instance_id"]]))[0].tolist()
+    many = instance_colours(np.arange(-5, 10_000))
+    assert many.min() >= 48 and len({tuple(c) for c in many}) > 9_990
+    np.testing.assert_array_equal(instance_colours(np.array([7, 7, 8]))[:2], instance_colours(np.array([7, 7])))
+    assert len(semantic_colours(30)) == 31 and semantic_colours(30)[1:].min(axis=1).max() > 0
+    off = CameraConfig(name="cam", width_px=48, height_px=32, label_previews=False)
+    write_camera_frames(forest, off, poses[:1], times[:1], tmp_path / "off", np.random.default_rng(0))
+    assert not (tmp_path / "off" / "semantic_preview").exists() and not (tmp_path / "off" / "instance_preview").exists()
+    with pytest.raises(InputError, match="label_previews must be true or false, got 'yes'"):
+        CameraConfig(label_previews="yes")
+
+
+def test_depth_png_scale_sets_the_unit_and_the_cutoff(forest, tmp_path):
+    cfg = CameraConfig(name="cam", width_px=96, height_px=64, hfov_deg=80.0, depth_png_scale_m=0.01)
+    poses, times = poses_along_x(1)
+    write_camera_frames(forest, cfg, poses, times, tmp_path, np.random.default_rng(0))
+    frame = render_frame(forest, cfg, poses[0], np.random.default_rng(0))
+    counts = np.round(frame.depth_z_m.astype(float) / 0.01)
+    assert (frame.depth_z_m > 65.535).any()  # beyond the millimetre PNG, within the centimetre one
+    np.testing.assert_array_equal(read(tmp_path / "depth" / "000000.png"),
+                                  np.where(frame.valid & (counts <= 65535), counts, 0))
+    labels = json.loads((tmp_path / "labels.json").read_text())
+    assert labels["depth"]["png_scale_m"] == 0.01 and labels["depth"]["png_max_m"] == pytest.approx(655.35)
+    assert "0 = no depth, and also beyond" in labels["depth"]["png"]
+    assert "optical frame" in labels["normals"]["frame"]
+    assert json.loads((tmp_path / "transforms.json").read_text())["depth_unit_scale_factor"] == 0.01
+    assert CameraConfig().depth_png_scale_m == 0.001
+    for bad in (0.0, -0.001, 2.0, float("nan")):
+        with pytest.raises(InputError, match="depth_png_scale_m must"):
+            CameraConfig(depth_png_scale_m=bad)
 
 
 def test_coco_annotations_load_in_pycocotools_and_match_the_masks(forest, tmp_path):
@@ -214,7 +269,7 @@ def test_same_seed_same_bytes(forest, tmp_path):
     for d, seed in (("a", 3), ("b", 3), ("c", 4)):
         write_camera_frames(forest, cfg, poses, times, tmp_path / d, np.random.default_rng(seed))
     files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
-    assert len(files) == 2 * 6 + 4
+    assert len(files) == 2 * 8 + 4
     for f in files:
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
     assert (tmp_path / "a/depth/000000.npy").read_bytes() != (tmp_path / "c/depth/000000.npy").read_bytes()
