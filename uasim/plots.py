@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_map", "plot_power"]
+__all__ = ["maneuvers_text", "plot_map", "plot_power"]
 
 _BANK_MARK_DEG = 5.0  # |bank| above this is shaded as a banking manoeuvre in power.png
 
@@ -20,10 +20,33 @@ def _pyplot():
     return plt
 
 
-def plot_map(path: str | Path, run) -> None:
-    """Trees, flown path, waypoints and LIDAR hits in the x-y plane (metres)."""
+def maneuvers_text(count: int) -> str:
+    """``"1 avoidance manoeuvre"``, ``"3 avoidance manoeuvres"``."""
+    return f"{count} avoidance manoeuvre{'' if count == 1 else 's'}"
+
+
+def _collision_label(collision: dict) -> str:
+    """The legend entry of a collision: what was struck and whether the map held it."""
+    seen = collision.get("in_map_before_s")
+    if not collision.get("in_map", seen is not None):
+        state = "not in the map"
+    elif seen is None:
+        state = "in the map"
+    else:
+        state = f"in the map {seen:.1f} s before"
+    return f"collision: {collision['what']}, {state}"
+
+
+def plot_map(path: str | Path, run) -> dict:
+    """Trees, flown path, waypoints, LIDAR hits and a collision (a red X) in the x-y plane (metres).
+
+    The legend sits below the map, never over the route. Returns the figure's parts for checks:
+    ``{"title": str, "legend": Legend, "collision": Line2D or None}`` (the figure itself is closed).
+    """
     plt = _pyplot()
     from matplotlib.collections import EllipseCollection
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     traj = run.trajectory
     x, y = np.asarray(traj["x_m"]), np.asarray(traj["y_m"])
@@ -33,7 +56,10 @@ def plot_map(path: str | Path, run) -> None:
     ys = np.concatenate([y, route[:, 1]])
     lo = np.array([xs.min(), ys.min()]) - margin
     hi = np.array([xs.max(), ys.max()]) + margin
-    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    # 8 in wide; tall enough for the map at equal scale (about 7 in of axes width) plus title, axis
+    # label and the legend below it.
+    aspect = float((hi[1] - lo[1]) / (hi[0] - lo[0]))
+    fig, ax = plt.subplots(figsize=(8, min(max(7.0 * aspect + 1.9, 4.0), 16.0)), dpi=110, layout="constrained")
     table = run.tree_table
     if table is not None and len(table):
         sel = (table.x_m > lo[0] - 10) & (table.x_m < hi[0] + 10) & (table.y_m > lo[1] - 10) & (table.y_m < hi[1] + 10)
@@ -54,44 +80,37 @@ def plot_map(path: str | Path, run) -> None:
     if len(ref):
         ax.plot(ref[:, 0], ref[:, 1], ls="--", lw=1.0, color="#9467bd")
     ax.plot(x, y, "k-", lw=1.2)
-    ax.plot(route[:, 0], route[:, 1], "rx", ms=10, mew=2)
+    waypoint = {"ls": "", "marker": "o", "mfc": "none", "mec": "r", "mew": 1.5}
+    ax.plot(route[:, 0], route[:, 1], ms=10, **waypoint)
     ax.plot([run.origin_m[0]], [run.origin_m[1]], "r^", ms=10)
+    handles = [Patch(color="#7fb77e", alpha=0.35), Patch(color="#5b3a1e"),
+               Line2D([], [], ls="", marker=".", ms=6, color="#1f5fd6"), Line2D([], [], color="k", lw=1.2),
+               Line2D([], [], ms=8, **waypoint), Line2D([], [], ls="", marker="^", ms=8, color="r")]
+    labels = ["tree crowns (truth)", "trunks (truth)", "LIDAR hits", "flown path", "waypoints", "origin"]
+    if len(ref):
+        handles.append(Line2D([], [], ls="--", lw=1.0, color="#9467bd"))
+        labels.append("feasibility reference path")
     s = run.summary
     collision = s.get("collision")
+    marker = None
     if collision:
+        cross = {"ls": "", "marker": "X", "color": "#d62728", "mec": "k", "mew": 0.8}
         cx, cy = collision["position_m"][:2]
-        seen = collision.get("in_map_before_s")
-        if not collision.get("in_map", seen is not None):
-            state = "not in the map"
-        elif seen is None:
-            state = "in the map"
-        else:
-            state = f"in the map {seen:.1f} s before"
-        note = f"collision: {collision['what']}, {state}"
-        ax.plot([cx], [cy], marker="*", ms=18, color="#d62728", mec="k", mew=0.8, ls="")
-        ax.annotate(note, (cx, cy), xytext=(8, -14), textcoords="offset points", fontsize=9, color="#d62728",
-                    bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "#d62728", "alpha": 0.9})
-    ax.set_title(f"{s.get('outcome', '')}: {s.get('waypoints_reached', '?')}/{s.get('waypoints_total', '?')} "
-                 f"waypoints, {s.get('avoidance_maneuvers', 0)} avoidance manoeuvres")
+        (marker,) = ax.plot([cx], [cy], ms=16, zorder=5, **cross)
+        handles.append(Line2D([], [], ms=10, **cross))
+        labels.append(_collision_label(collision))
+    title = (f"{s.get('outcome', '')}: {s.get('waypoints_reached', '?')}/{s.get('waypoints_total', '?')} "
+             f"waypoints, {maneuvers_text(int(s.get('avoidance_maneuvers', 0)))}")
+    ax.set_title(title)
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
-
-    handles = [Patch(color="#7fb77e", alpha=0.35), Patch(color="#5b3a1e"),
-               Line2D([], [], ls="", marker=".", ms=6, color="#1f5fd6"), Line2D([], [], color="k", lw=1.2),
-               Line2D([], [], ls="", marker="x", ms=8, mew=2, color="r"), Line2D([], [], ls="", marker="^", ms=8, color="r")]
-    labels = ["tree crowns (truth)", "trunks (truth)", "LIDAR hits", "flown path", "waypoints", "origin"]
-    if len(ref):
-        handles.append(Line2D([], [], ls="--", lw=1.0, color="#9467bd"))
-        labels.append("feasibility reference path")
-    ax.legend(handles, labels, loc="upper right", fontsize=8, framealpha=0.9)
-    fig.tight_layout()
+    legend = fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
     fig.savefig(path)
     plt.close(fig)
+    return {"title": title, "legend": legend, "collision": marker}
 
 
 def plot_power(path: str | Path, run) -> None:
