@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import click
 
+from uasim.cli._help import PresetsCommand, aircraft_names, mission_names, sensor_names
 
-@click.command()
+
+@click.command(cls=PresetsCommand,
+               presets={"--mission": mission_names, "--aircraft": aircraft_names, "--sensor": sensor_names})
 @click.option("--scene", default=None, type=click.Path(dir_okay=False),
               help="USD scene to fly in [default: generate a 1 km forest at 0.001 trees/m^2].")
 @click.option("--mission", default=None, help="Mission TOML file or shipped mission name [default: a 200 m loop].")
@@ -22,7 +25,7 @@ import click
               help="Obstacle avoidance on the vehicle's map [default: receding-horizon].")
 @click.option("--feasibility", is_flag=True,
               help="First ask the feasibility reference whether any path through the mission exists.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--quiet", is_flag=True, help="No progress on stderr.")
 @click.option("-o", "--output", "output", default=None, type=click.Path(file_okay=False),
               help="Report folder [default: runs/<timestamp>]; a folder uasim wrote is replaced whole.")
 @click.option("--overwrite", is_flag=True, help="Also replace an output folder that uasim did not write.")
@@ -32,8 +35,8 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
     import time
     from pathlib import Path
 
+    from uasim.cli._progress import PhaseReporter
     from uasim.fileio import check_output_dir
-    from uasim.pipeline import DEFAULT_SENSORS, FlyConfig, run_flight, write_flight_outputs
 
     out = Path(output) if output else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     sim = {}
@@ -41,21 +44,18 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
         sim["guidance"] = {"lateral": guidance}
     if avoidance is not None:
         sim["avoidance"] = {"enabled": False} if avoidance == "none" else {"method": avoidance}
-    config = FlyConfig(scene=scene, mission=mission, aircraft=aircraft,
-                       sensors=tuple(sensors) if sensors else DEFAULT_SENSORS, seed=seed,
-                       forest_seed=forest_seed, noise_seed=noise_seed, sim=sim or None, feasibility=feasibility)
-    if out == Path("runs") / out.name:
-        out.parent.mkdir(exist_ok=True)
-    check_output_dir(out, overwrite=overwrite)  # before the flight, not after it
+    with PhaseReporter(enabled=not quiet) as phase:
+        phase("checking the inputs")  # imports, and every name and file resolved (a bad one ends here, silently)
+        from uasim.pipeline import DEFAULT_SENSORS, FlyConfig, run_flight, write_flight_outputs
 
-    if quiet:
-        run = run_flight(config)
-    else:
-        from uasim.cli._progress import LazyProgress
-
-        with LazyProgress(1000, "flying") as bar:
-            run = run_flight(config, progress=bar.fraction)
-    write_flight_outputs(run, out, overwrite=overwrite)
+        config = FlyConfig(scene=scene, mission=mission, aircraft=aircraft,
+                           sensors=tuple(sensors) if sensors else DEFAULT_SENSORS, seed=seed,
+                           forest_seed=forest_seed, noise_seed=noise_seed, sim=sim or None, feasibility=feasibility)
+        if out == Path("runs") / out.name:
+            out.parent.mkdir(exist_ok=True)
+        check_output_dir(out, overwrite=overwrite)  # before the flight, not after it
+        run = run_flight(config, phase=phase)
+        write_flight_outputs(run, out, overwrite=overwrite, phase=phase)
     s = run.summary
     click.echo(f"outcome            {s['outcome']}")
     click.echo(f"waypoints          {s['waypoints_reached']}/{s['waypoints_total']}")

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import click
 
+from uasim.cli._help import PresetsCommand, render_sensor_names
 
-@click.command("render")
+
+@click.command("render", cls=PresetsCommand, presets={"--sensor": render_sensor_names})
 @click.argument("scene", type=click.Path(dir_okay=False))
 @click.option("--pose", help="X,Y,Z,YAW_DEG[,PITCH_DEG,ROLL_DEG]: one pose (metres, degrees; yaw 0 = east).")
 @click.option("--trajectory", type=click.Path(dir_okay=False), help="A flown trajectory.csv (t_s, x_m, y_m, z_m, psi_rad, ...).")
@@ -15,13 +17,21 @@ import click
 @click.option("--frame", type=click.Choice(["world", "sensor"]), default="world", show_default=True,
               help="Coordinates of LIDAR points.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Root random seed.")
-@click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False),
-              help="Output folder; a folder uasim wrote is replaced whole.")
+@click.option("--quiet", is_flag=True, help="No progress on stderr.")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False),
+              help="Output folder; a folder uasim wrote is replaced whole.  [required]")
+@click.option("--out", "old_out_dir", hidden=True, type=click.Path(file_okay=False))  # the old name of --output
 @click.option("--overwrite", is_flag=True, help="Also replace an output folder that uasim did not write.")
-def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, out_dir, overwrite):
+def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, quiet, out_dir, old_out_dir, overwrite):
     """Render sensors in SCENE (USD, OBJ, PLY, GLB) at --pose, or along --trajectory at --rate."""
     from uasim.scenes.render import load_trajectory_frames, parse_pose, render as render_scene
     from uasim.errors import InputError
+
+    if out_dir is None and old_out_dir is None:
+        raise click.MissingParameter(param_hint="'-o' / '--output'", param_type="option")
+    if out_dir is not None and old_out_dir is not None:
+        raise InputError("give the output folder once, as -o/--output (--out is its old name)")
+    out_dir = old_out_dir if out_dir is None else out_dir
 
     if (pose is None) == (trajectory is None):
         raise InputError("give exactly one of --pose or --trajectory")
@@ -33,17 +43,12 @@ def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, out_
         if rate_hz is not None:
             raise InputError("--rate applies to --trajectory only")
         poses, times_s = parse_pose(pose)[None], [0.0]
-    if len(poses) > 1:
-        total = len(poses) * len(sensors)
-        from uasim.cli._progress import LazyProgress
+    from uasim.cli._progress import PhaseReporter
 
-        with LazyProgress(total, "rendering") as bar:
-            written = render_scene(scene, poses=poses, times_s=times_s, sensors=list(sensors), out_dir=out_dir,
-                                   formats=formats, frame=frame, seed=seed, progress=bar.update,
-                                   overwrite=overwrite)
-    else:
+    with PhaseReporter(enabled=not quiet) as phase:
         written = render_scene(scene, poses=poses, times_s=times_s, sensors=list(sensors), out_dir=out_dir,
-                               formats=formats, frame=frame, seed=seed, overwrite=overwrite)
+                               formats=formats, frame=frame, seed=seed, phase=phase,
+                               overwrite=overwrite)
     for name, paths in written.items():
         if len(poses) > 1:  # one folder per sensor
             click.echo(f"{name}: {len(poses)} frames in {paths[0] if len(paths) == 1 else paths[0].parent}")

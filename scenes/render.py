@@ -30,6 +30,7 @@ from uasim.config import check_choice, check_inside_bounds, check_positive, chec
 from uasim.errors import InputError
 from uasim.fileio import atomic_dir, check_output_dir
 from uasim.frames import world_from_body
+from uasim.progress import Advance, Phase, no_phase
 
 __all__ = ["PoseTrack", "parse_pose", "render", "trajectory_frames", "load_trajectory_frames"]
 
@@ -161,6 +162,20 @@ def _check_sensors(sensors) -> list:
     return configs
 
 
+def _frame_counter(advance: Advance, progress: Callable[[int], None] | None) -> Callable[[int], None]:
+    """``frame_done(n)`` after ``n`` more frames: the phase's count goes on and ``progress(n)`` is called."""
+    done = 0
+
+    def frame_done(n: int) -> None:
+        nonlocal done
+        done += n
+        advance(done)
+        if progress is not None:
+            progress(n)
+
+    return frame_done
+
+
 def render(
     scene_path: str | os.PathLike,
     *,
@@ -173,6 +188,7 @@ def render(
     seed: int = 0,
     progress: Callable[[int], None] | None = None,
     overwrite: bool = False,
+    phase: Phase | None = None,
 ) -> dict[str, list[Path]]:
     """Render every sensor at ``poses`` (T, 4, 4) world_from_body and ``times_s`` (T,) seconds.
 
@@ -180,8 +196,9 @@ def render(
 
     ``sensors``: configs (or names / paths for :func:`uasim.scenes.load_sensor`). ``formats``: point-cloud
     formats of LIDAR output ("ply", "kitti", "las"). ``frame``: LIDAR points in "world" or "sensor"
-    coordinates. ``progress(n)`` is called with the number of frames just finished. Returns
-    ``{sensor name: [written paths]}`` (a camera's entry is its folder).
+    coordinates. ``progress(n)`` is called with the number of frames just finished. ``phase``
+    (:mod:`uasim.progress`) is told "loading the scene" and "rendering <sensor name>" (total: the
+    frames). Returns ``{sensor name: [written paths]}`` (a camera's entry is its folder).
 
     ``out_dir`` is checked before any work and written atomically (:func:`uasim.fileio.atomic_dir`): it
     ends as the complete output of this call, with ``uasim-manifest.json``, or untouched. A folder uasim
@@ -209,6 +226,8 @@ def render(
 
     from uasim.scenes.loading import load_scene
 
+    phase = phase or no_phase
+    phase("loading the scene")
     scene = load_scene(scene_path)
     # A sensor far from the scene sees nothing: refuse such poses as flightsim refuses such waypoints.
     check_inside_bounds(poses[:, :3, 3], scene.bounds_m,
@@ -221,6 +240,7 @@ def render(
                 "frames": len(poses), "seed": int(seed)}
     with atomic_dir(out_dir, overwrite=overwrite, manifest=manifest) as tmp:
         for cfg, child in zip(configs, children):
+            frame_done = _frame_counter(phase(f"rendering {cfg.name}", len(poses)), progress)
             if cfg.type == "lidar":
                 lidar = Lidar(cfg)
                 paths: list[Path] = []
@@ -234,12 +254,11 @@ def render(
                         target.parent.mkdir(parents=True, exist_ok=True)
                         write_point_cloud(target, cloud, fmt)
                         paths.append(out_dir / target.relative_to(tmp))
-                    if progress is not None:
-                        progress(1)
+                    frame_done(1)
                 written[cfg.name] = paths
             else:
                 from uasim.scenes.camera_io import write_camera_frames
 
-                write_camera_frames(scene, cfg, poses, times_s, tmp / cfg.name, np.random.default_rng(child), progress)
+                write_camera_frames(scene, cfg, poses, times_s, tmp / cfg.name, np.random.default_rng(child), frame_done)
                 written[cfg.name] = [out_dir / cfg.name]
     return written
