@@ -75,13 +75,30 @@ def test_unknown_config_key(run_cli, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.toml"]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root can write into read-only folders")
-def test_unwritable_output_non_root(run_cli, tmp_path):
+@pytest.mark.parametrize("args", [
+    ["forest", "generate", "-o", "{ro}/f.usda", *SMALL],
+    ["fly", "--quiet", "-o", "{ro}/run"],
+    ["render", "{scene}", "--pose", "0,0,1,0", "--sensor", "generic-2d", "-o", "{ro}/scans"],
+])
+def test_unwritable_output_folder_is_refused_before_any_work(tmp_path, args):
+    """A read-only output place (a real read-only mount where possible, so root is refused too)."""
+    import subprocess
+    import sys
+
+    import trimesh
+
+    from tests.readonly import read_only_runner
+
     ro = tmp_path / "ro"
     ro.mkdir()
-    ro.chmod(0o500)
-    r = run_cli("forest", "generate", "-o", ro / "f.usda", *SMALL)
-    assert r.code == 2 and "not writable" in r.err
+    trimesh.creation.box(extents=(4.0, 4.0, 4.0)).export(tmp_path / "box.obj")
+    prefix, _ = read_only_runner(ro)
+    cmd = [*prefix, sys.executable, "-m", "uasim.cli.main",
+           *(a.format(ro=ro, scene=tmp_path / "box.obj") for a in args)]
+    r = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "UASIM_TEST_RO": str(ro)}, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines() == [f"uasim: error: output folder '{ro}' is not writable"]
+    assert list(ro.iterdir()) == []
 
 
 def test_unwritable_output(run_cli, tmp_path):

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.readonly import read_only_runner
+
 REPO = Path(__file__).resolve().parents[2]
 SOURCES = ("pyproject.toml", "README.md", "uasim", "forestgen", "flightsim", "scenes", "cli")
 
@@ -28,12 +30,6 @@ def _copy_sources(dest: Path) -> None:
     for name in SOURCES:
         src = REPO / name
         (shutil.copytree(src, dest / name, ignore=ignore) if src.is_dir() else shutil.copy2(src, dest / name))
-
-
-def _tree_read_only(root: Path) -> None:
-    for path in [root, *root.rglob("*")]:
-        if not path.is_symlink():
-            path.chmod(path.stat().st_mode & ~(stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
 
 
 @pytest.fixture(scope="module")
@@ -66,33 +62,12 @@ def test_one_top_level_package(installed):
     assert (target / "uasim" / "scenes" / "data" / "sensors" / "velodyne-vlp16.toml").is_file()
 
 
-_READ_ONLY_MOUNTS = ('for d in "$UASIM_TEST_RO"; do mount --bind "$d" "$d" && mount -o remount,bind,ro "$d" "$d" '
-                     '|| exit 97; done; exec "$@"')
-
-
-def _read_only_runner(folders):
-    """A command prefix that runs a program with ``folders`` read-only, and how it does so.
-
-    Preferred: a private mount namespace (util-linux ``unshare``) where they are read-only bind mounts,
-    so writes fail with EROFS for any user, root included. Else, for a non-root user, ``chmod -R a-w``.
-    """
-    probe = ["unshare", "--user", "--map-root-user", "--mount", "true"]
-    if shutil.which("unshare") and subprocess.run(probe, capture_output=True).returncode == 0:
-        assert len(folders) == 1
-        return ["unshare", "--user", "--map-root-user", "--mount", "sh", "-c", _READ_ONLY_MOUNTS, "sh"], "mount"
-    if os.geteuid() != 0:
-        for folder in folders:
-            _tree_read_only(folder)
-        return [], "chmod"
-    pytest.skip("running as root without user namespaces: no way to make a folder read-only for this process")
-
-
 def test_read_only_install_with_unwritable_home_flies_and_renders(installed):
     target, scratch = installed
     work, tmp, home = scratch / "work", scratch / "tmp", target / "home"  # the home lies in the read-only tree
     for folder in (work, tmp, home):
         folder.mkdir()
-    prefix, how = _read_only_runner([target])
+    prefix, how = read_only_runner(target)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "XDG_", "PYTHON"))}
     env.update(HOME=str(home), TMPDIR=str(tmp), PYTHONPATH=str(target), PYTHONDONTWRITEBYTECODE="1",
                UASIM_TEST_RO=str(target))
