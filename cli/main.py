@@ -70,10 +70,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Run the command line; bad input and usage errors print one line and exit with status 2.
 
     SIGTERM and SIGHUP (a killed job, a closed terminal) unwind the stack as Ctrl-C does, so the
-    atomic writers remove their temporary files and folders; the exit status is 128 + the signal.
+    atomic writers remove their temporary files and folders; the exit status is 128 + the signal. A
+    signal the caller set to be ignored stays ignored (``nohup`` ignores SIGHUP; a shell's background
+    job ignores SIGINT, and Python then raises no KeyboardInterrupt).
     """
     for sig in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, _terminate)
+        if signal.getsignal(sig) == signal.SIG_DFL:
+            signal.signal(sig, _terminate)
     try:
         cli.main(args=list(argv) if argv is not None else None, prog_name="uasim", standalone_mode=False)
     except InputError as exc:

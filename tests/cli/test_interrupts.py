@@ -43,9 +43,14 @@ def _temporaries(folder, name="out"):
     return sorted(p.name for p in folder.iterdir() if p.name.startswith(f".{name}.uasim-"))
 
 
-def _start_and_wait_for_frames(cmd, folder, timeout_s=120.0):
-    """Start ``cmd``; return the process once its temporary output folder holds at least two frames."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def _start_and_wait_for_frames(cmd, folder, timeout_s=120.0, ignore=()):
+    """Start ``cmd`` (with the signals ``ignore`` ignored, the others at their defaults, whatever this
+    process inherited); return it once its temporary output folder holds at least two frames."""
+    def signals():
+        for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
+            signal.signal(sig, signal.SIG_IGN if sig in ignore else signal.SIG_DFL)
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=signals)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         for name in _temporaries(folder):
@@ -76,6 +81,15 @@ def test_sigterm_removes_the_temporary_folder_and_says_so(room, tmp_path):
     assert proc.returncode == 128 + signal.SIGTERM
     assert err.strip().splitlines()[-1] == "uasim: terminated by SIGTERM" and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_ignored_sighup_stays_ignored(room, tmp_path):
+    """Under nohup (SIGHUP ignored) a hang-up does not stop the run."""
+    proc = _start_and_wait_for_frames(_render_cmd(room, tmp_path / "out", 2), tmp_path, ignore=(signal.SIGHUP,))
+    proc.send_signal(signal.SIGHUP)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert _consistent(tmp_path / "out")["frames"] == 41 and _temporaries(tmp_path) == []
 
 
 def test_sigkill_then_rerun_leaves_one_complete_output(room, tmp_path):

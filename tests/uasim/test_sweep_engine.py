@@ -104,7 +104,10 @@ def _sweep_in_own_group(sweep_file: Path, out: Path, parts: int) -> subprocess.P
     """`uasim sweep run` as a process-group leader on 1 worker, returned once ``parts`` parts exist."""
     cmd = [sys.executable, "-c", "from uasim.cli.main import main; main()", "sweep", "run", str(sweep_file), "-o", str(out),
            "--workers", "1", "--quiet"]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # SIGINT as in a foreground job: a test runner started in the background (make test &) ignores it,
+    # and its children would inherit that
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     try:
         while time.monotonic() < deadline and len(list((out / "results").glob("part-*.parquet"))) < parts:
