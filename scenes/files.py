@@ -126,12 +126,36 @@ def _parts(path: Path, loaded) -> list[MeshPart]:
             uv = np.asarray(uv, np.float32)[faces]
         else:
             uv = np.full((len(faces), 3, 2), np.nan, np.float32)
-        parts.append(MeshPart(str(node), class_name, _trimesh_material(mesh, class_name), vertices, faces, uv))
+        parts.append(MeshPart(str(node), class_name, _trimesh_material(path, mesh, class_name), vertices, faces, uv))
     return parts
 
 
-def _trimesh_material(mesh, class_name: str) -> Material:
-    """A Material from a trimesh visual (PBR baseColorFactor or simple diffuse), else the class default."""
+# MTL keys that give a material's LIDAR reflectance: HELIOS++'s, and uasim's own name for it.
+MTL_REFLECTANCE_KEYS = ("helios_reflectance", "uasim_reflectance")
+
+
+def _mtl_reflectance(path: Path, mat) -> float | None:
+    """The reflectance an MTL material states (``helios_reflectance`` or ``uasim_reflectance``), or None."""
+    extra = getattr(mat, "kwargs", None) or {}
+    for key in MTL_REFLECTANCE_KEYS:
+        if key in extra:
+            raw = extra[key]
+            text = " ".join(map(str, raw)) if isinstance(raw, (list, tuple)) else str(raw)
+            try:
+                value = float(text)
+            except ValueError:
+                value = float("nan")
+            if not 0.0 <= value <= 1.0:
+                raise InputError(f"cannot open scene {str(path)!r}: material {getattr(mat, 'name', '?')!r} has "
+                                 f"{key} {text!r}; it must be a number in [0, 1]")
+            return value
+    return None
+
+
+def _trimesh_material(path: Path, mesh, class_name: str) -> Material:
+    """A Material from a trimesh visual: albedo from the PBR baseColorFactor or the simple diffuse colour,
+    reflectance from the MTL's ``helios_reflectance`` / ``uasim_reflectance``; the class default for
+    whatever is missing."""
     base = default_material(class_name)
     mat = getattr(getattr(mesh, "visual", None), "material", None)
     color = None
@@ -140,12 +164,17 @@ def _trimesh_material(mesh, class_name: str) -> Material:
         if value is not None:
             color = np.asarray(value, np.float64).ravel()[:3]
             break
-    if color is None or len(color) < 3:
+    reflectance = _mtl_reflectance(path, mat) if mat is not None else None
+    if (color is None or len(color) < 3) and reflectance is None:
         return base
-    if color.max() > 1.0:  # trimesh keeps colours as 0..255
-        color = color / 255.0
+    if color is None or len(color) < 3:
+        albedo = base.albedo
+    else:
+        if color.max() > 1.0:  # trimesh keeps colours as 0..255
+            color = color / 255.0
+        albedo = tuple(float(c) for c in np.clip(color, 0.0, 1.0))
     name = str(getattr(mat, "name", None) or base.name)
-    return Material(name, tuple(float(c) for c in np.clip(color, 0.0, 1.0)), base.reflectance, base.double_sided)
+    return Material(name, albedo, base.reflectance if reflectance is None else reflectance, base.double_sided)
 
 
 def scene_info(path: str | os.PathLike) -> dict[str, Any]:

@@ -17,13 +17,17 @@ USD (.usd/.usda/.usdc/.usdz), from forestgen or any other tool:
 - Semantic class: the ``class`` taxonomy of UsdSemantics.LabelsAPI on the prim or its nearest
   ancestor, else the prim name lower-cased without a numeric suffix (``Cube_001`` -> ``cube``).
 - Material: the bound UsdPreviewSurface ``diffuseColor`` (or a connected texture's ``fallback``) as
-  albedo and the material's ``uasim:lidarReflectance`` as reflectance; the class default
-  (:data:`uasim.scenes.materials.DEFAULT_MATERIALS`) for whatever is missing.
+  albedo, and as reflectance the first of the material's attributes in :data:`REFLECTANCE_ATTRIBUTES`:
+  ``uasim:lidarReflectance`` (what forestgen writes), then a custom property ``lidarReflectance`` or
+  ``helios_reflectance`` as Blender's USD exporter writes custom properties
+  (``userProperties:<name>``); the class default (:data:`uasim.scenes.materials.DEFAULT_MATERIALS`)
+  for whatever is missing.
 - Instance ids: an instancer's ``ids`` (a forest's tree ids); every other geometry prim gets a
   stable id after the largest instancer id, in traversal order (names in ``Scene.instance_names``).
 
 OBJ, PLY, GLB and glTF are read by :func:`uasim.scenes.files.read_mesh_file` (one instance per
-scene-graph node, class from the node name). glTF is Y-up by its specification and is turned Z-up;
+scene-graph node, class from the node name; an OBJ's MTL may give ``helios_reflectance``, as HELIOS++
+scenes do, or ``uasim_reflectance``). glTF is Y-up by its specification and is turned Z-up;
 OBJ and PLY are taken as Z-up metres.
 """
 
@@ -47,7 +51,12 @@ from uasim.scenes.raycast import InstancedMeshes, PackedMeshes, Scene
 from uasim.config import check_positive
 from uasim.errors import InputError
 
-__all__ = ["MESH_SUFFIXES", "USD_SUFFIXES", "load_scene"]
+__all__ = ["MESH_SUFFIXES", "REFLECTANCE_ATTRIBUTES", "USD_SUFFIXES", "load_scene"]
+
+# Material-prim attributes that give the LIDAR reflectance, in order: forestgen's, then custom
+# properties as Blender's USD exporter writes them.
+REFLECTANCE_ATTRIBUTES = ("uasim:lidarReflectance", "userProperties:lidarReflectance",
+                          "userProperties:helios_reflectance")
 
 # Tessellation of implicit prims: 128 segments around keep a unit-radius circle's chord sag at
 # 1 - cos(pi / 128) = 0.03 % of the radius; an icosphere of subdivision 5 sags by about 0.02 %.
@@ -372,16 +381,19 @@ class _UsdReader:
         if not mat:
             return Material(base.name, base.albedo, base.reflectance, double_sided or base.double_sided)
         albedo = _preview_albedo(mat, self.time)
-        attr = mat.GetPrim().GetAttribute("uasim:lidarReflectance")
-        value = attr.Get(self.time) if attr else None
-        if value is None:
-            reflectance = base.reflectance
-        else:
-            reflectance = float(value)
+        reflectance = base.reflectance
+        for name in REFLECTANCE_ATTRIBUTES:
+            attr = mat.GetPrim().GetAttribute(name)
+            value = attr.Get(self.time) if attr else None
+            if value is None:
+                continue
+            try:
+                reflectance = float(value)
+            except (TypeError, ValueError):
+                reflectance = float("nan")
             if not 0.0 <= reflectance <= 1.0:
-                raise InputError(
-                    f"material {str(mat.GetPath())!r}: uasim:lidarReflectance must be in [0, 1], got {reflectance}"
-                )
+                raise InputError(f"material {str(mat.GetPath())!r}: {name} must be a number in [0, 1], got {value!r}")
+            break
         albedo = albedo if albedo is not None else base.albedo
         return Material(mat.GetPrim().GetName(), albedo, reflectance, double_sided)
 

@@ -140,3 +140,35 @@ def test_return_numbers_describe_the_points_kept(mode, max_returns, kept):
     assert pulse["instance_id"].tolist() == kept
     n = len(kept)
     assert pulse["return_number"].tolist() == list(range(1, n + 1)) and pulse["num_returns"].tolist() == [n] * n
+
+
+@pytest.mark.parametrize("key", ["helios_reflectance", "uasim_reflectance"])
+def test_obj_mtl_reflectance_sets_the_echo_intensity(tmp_path, key):
+    """A wall whose MTL gives its reflectance returns exactly that intensity at normal incidence within
+    the reference range; a material without one keeps the class default."""
+    from uasim.scenes.loading import load_scene
+    from uasim.scenes.materials import default_material
+
+    (tmp_path / "walls.mtl").write_text(f"newmtl grey\nKd 0.5 0.5 0.5\n{key} 0.37\n\nnewmtl plain\nKd 0.2 0.2 0.2\n")
+    (tmp_path / "walls.obj").write_text(
+        "mtllib walls.mtl\n"
+        "o near\nv 5 -1 -1\nv 5 1 -1\nv 5 1 1\nv 5 -1 1\nusemtl grey\nf 1 3 2\nf 1 4 3\n"
+        "o behind\nv -5 -1 -1\nv -5 1 -1\nv -5 1 1\nv -5 -1 1\nusemtl plain\nf 5 6 7\nf 5 7 8\n")
+    scene = load_scene(tmp_path / "walls.obj")
+    cfg = LidarConfig(channels=1, horizontal_fov_deg=360.0, horizontal_resolution_deg=90.0, range_max_m=30.0)
+    cloud = Lidar(cfg).scan(scene, np.eye(4), rng=RNG(0))
+    front = np.isclose(cloud.x, 5.0, atol=1e-4)
+    back = np.isclose(cloud.x, -5.0, atol=1e-4)
+    assert front.sum() == 1 and back.sum() == 1
+    assert cloud.intensity[front][0] == pytest.approx(0.37, rel=1e-5)
+    assert cloud.intensity[back][0] == pytest.approx(default_material(scene.class_names[cloud.class_id[back][0]])
+                                                     .reflectance, rel=1e-5)
+
+
+def test_bad_mtl_reflectance_is_named(tmp_path, run_cli):
+    (tmp_path / "w.mtl").write_text("newmtl grey\nhelios_reflectance 1.7\n")
+    (tmp_path / "w.obj").write_text("mtllib w.mtl\nv 5 -1 -1\nv 5 1 -1\nv 5 1 1\nusemtl grey\nf 1 2 3\n")
+    r = run_cli("scene", "info", tmp_path / "w.obj")
+    assert r.code == 2
+    assert r.err.strip() == (f"uasim: error: cannot open scene '{tmp_path / 'w.obj'}': material 'grey' has "
+                             "helios_reflectance '1.7'; it must be a number in [0, 1]")

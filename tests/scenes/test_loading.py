@@ -194,7 +194,8 @@ def test_semantic_labels_from_ancestors_else_prim_name(tmp_path):
     assert scene.materials[hits.material_id[0]].reflectance == DEFAULT_MATERIALS["building"].reflectance
 
 
-def _preview_material(stage, path, color, reflectance=None, texture_fallback=None):
+def _preview_material(stage, path, color, reflectance=None, texture_fallback=None,
+                      reflectance_attr="uasim:lidarReflectance"):
     mat = UsdShade.Material.Define(stage, path)
     shader = UsdShade.Shader.Define(stage, f"{path}/Surface")
     shader.CreateIdAttr("UsdPreviewSurface")
@@ -208,8 +209,19 @@ def _preview_material(stage, path, color, reflectance=None, texture_fallback=Non
         diffuse.ConnectToSource(tex.ConnectableAPI(), "rgb")
     mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
     if reflectance is not None:
-        mat.GetPrim().CreateAttribute("uasim:lidarReflectance", Sdf.ValueTypeNames.Float, custom=True).Set(reflectance)
+        mat.GetPrim().CreateAttribute(reflectance_attr, Sdf.ValueTypeNames.Float, custom=True).Set(reflectance)
     return mat
+
+
+@pytest.mark.parametrize("attr", ["userProperties:lidarReflectance", "userProperties:helios_reflectance"])
+def test_reflectance_from_blender_custom_properties(tmp_path, attr):
+    """Blender's USD exporter writes a material's custom properties as userProperties:<name>."""
+    stage = new_stage(tmp_path / "blender.usda")
+    mat = _preview_material(stage, "/World/Looks/Bark", (0.3, 0.2, 0.1), reflectance=0.41, reflectance_attr=attr)
+    UsdShade.MaterialBindingAPI.Apply(add_square(stage, "/World/Trunk", half=0.5).GetPrim()).Bind(mat)
+    stage.Save()
+    hits = down(load_scene(tmp_path / "blender.usda"), [[0, 0]])
+    np.testing.assert_allclose(hits.reflectance, [0.41], atol=1e-6)
 
 
 def test_materials_from_preview_surface_and_subsets(tmp_path):
@@ -397,7 +409,7 @@ def test_bad_files_are_named(tmp_path):
     m = _preview_material(refl, "/World/Looks/Bad", (0.5, 0.5, 0.5), reflectance=1.5)
     UsdShade.MaterialBindingAPI.Apply(add_square(refl, "/World/Sq").GetPrim()).Bind(m)
     refl.Save()
-    with pytest.raises(InputError, match=r"material '/World/Looks/Bad': uasim:lidarReflectance must be in \[0, 1\], got 1.5"):
+    with pytest.raises(InputError, match=r"material '/World/Looks/Bad': uasim:lidarReflectance must be a number in \[0, 1\], got 1.5"):
         load_scene(tmp_path / "refl.usda")
     broken = new_stage(tmp_path / "broken.usda")
     add_mesh(broken, "/World/M", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], [3], [0, 1, 7])
