@@ -11,6 +11,12 @@
   the pose interpolated at each firing time by ``PoseTrack``, as ``uasim render --trajectory`` does)
   over the same scan held at a fixed pose: the median over repeats of the paired time ratio
   (target <= 1.2).
+- ``render_trajectory_vs_raw``: the whole ``uasim render --trajectory`` command (a fresh process:
+  start-up, imports, loading a 300-tree forest, writing PLY) for 101 VLP-16 scans with divergence off
+  (10 s at 10 Hz, a static trajectory, as the reference comparison with HELIOS++'s single-ray survey
+  was run), against 101 raw ``cast_rays`` of the same rays on the same Open3D scene: raw total /
+  whole command, with the per-scan wall time. HELIOS++ is not on this machine; the issue's own
+  measurement had it at 17.5 s for the same survey where uasim took 5.1 s.
 - ``lidar_points_per_s``: returned points per second of scan time for the VLP-16 and the paper's
   2-D scanner at 1 and 5 degrees.
 
@@ -22,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
 import sys
 import tempfile
 import time
@@ -127,6 +134,44 @@ def _time_moving(scene, config, pose, repeats=REPEATS) -> dict:
             "moving_s": float(np.median(t_moving))}
 
 
+def _time_render_command(tmp: Path) -> dict:
+    """The whole ``uasim render --trajectory`` of 101 VLP-16 scans (divergence off) in a 300-tree forest."""
+    from uasim.forestgen import ForestConfig, generate_forest, write_usd
+    from uasim.scenes._open3d import o3d
+    from uasim.scenes.lidar import Lidar
+    from uasim.scenes.loading import load_scene
+    from uasim.scenes.sensors import load_sensor
+
+    side = math.sqrt(300 / DENSITY_PER_M2)
+    forest = write_usd(generate_forest(ForestConfig(size_m=(side, side), density_per_m2=DENSITY_PER_M2, seed=2)),
+                       tmp / "forest300.usdc")
+    scene = load_scene(forest)
+    pose = _pose_in_the_open(scene)
+    x, y, z = pose[:3, 3]
+    yaw = math.atan2(pose[1, 0], pose[0, 0])
+    t = np.linspace(0.0, 10.0, 11)
+    rows = np.column_stack([t, np.full_like(t, x), np.full_like(t, y), np.full_like(t, z), np.full_like(t, yaw)])
+    np.savetxt(tmp / "static.csv", rows, delimiter=",", header="t_s,x_m,y_m,z_m,psi_rad", comments="")
+    (tmp / "vlp16-single-ray.toml").write_text('preset = "velodyne-vlp16"\nbeam_divergence_mrad = 0.0\n')
+    cmd = [sys.executable, "-m", "uasim.cli.main", "render", str(forest), "--trajectory", str(tmp / "static.csv"),
+           "--rate", "10", "--sensor", str(tmp / "vlp16-single-ray.toml"), "--quiet", "-o", str(tmp / "scans")]
+    walls = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        walls.append(time.perf_counter() - t0)
+    cfg = dataclasses.replace(load_sensor("velodyne-vlp16"), beam_divergence_mrad=0.0)
+    raw_scene, rays = _recorded_cast(scene, Lidar(cfg), pose)
+    raw_rays = o3d.core.Tensor.from_numpy(rays)
+    raw_scene.cast_rays(raw_rays, nthreads=scene.nthreads)
+    t0 = time.perf_counter()
+    for _ in range(101):
+        raw_scene.cast_rays(raw_rays, nthreads=scene.nthreads)
+    raw_s = time.perf_counter() - t0
+    whole = float(np.median(walls))
+    return {"whole_s": whole, "raw_s": raw_s, "scans": len(list((tmp / "scans" / "vlp16-single-ray").iterdir()))}
+
+
 def run() -> list[dict]:
     from uasim.scenes.sensors import load_sensor
 
@@ -143,6 +188,11 @@ def run() -> list[dict]:
         }
         results = {name: _time_lidar(scene, cfg, pose) for name, cfg in cases.items()}
         moving = _time_moving(scene, vlp, pose)
+        command = _time_render_command(Path(tmp))
+    rows.append({"name": "render_trajectory_vs_raw", "sensor": "velodyne-vlp16 (divergence off)",
+                 "value": command["raw_s"] / command["whole_s"], "unit": "ratio", "scans": command["scans"],
+                 "whole_command_s": command["whole_s"], "per_scan_s": command["whole_s"] / command["scans"],
+                 "raw_casts_s": command["raw_s"], "trees": 300})
     rows.append({"name": "lidar_trajectory_vs_fixed", "sensor": "velodyne-vlp16", "value": moving["ratio"],
                  "unit": "ratio", "target": "<= 1.2", "fixed_scan_s": moving["fixed_s"],
                  "trajectory_scan_s": moving["moving_s"], "trees": TREES})
