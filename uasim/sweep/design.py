@@ -33,7 +33,8 @@ import numpy as np
 from uasim.errors import InputError
 from uasim.sweep.spec import SweepSpec, apply_levels, fly_config
 
-__all__ = ["PLAN_COLUMNS", "Plan", "build_plan", "design_points", "level_label", "replicate_seeds"]
+__all__ = ["KNOWN_BEFORE_FLIGHT", "PLAN_COLUMNS", "REPLICATE_STREAM", "Plan", "build_plan", "design_points", "level_label",
+           "point_configs", "replicate_seeds", "run_table", "seed_rows"]
 
 # Columns of plan.parquet before the factor columns, and after them.
 PLAN_COLUMNS = ("run_id", "case_id", "point", "replicate", "seed", "forest_seed", "noise_seed")
@@ -94,17 +95,33 @@ def design_points(spec: SweepSpec) -> list[dict[str, Any]]:
 
 def replicate_seeds(spec: SweepSpec) -> np.ndarray:
     """(replicates, 3) int64: each replicate's run seed and the forest and noise seeds it flies."""
+    return seed_rows(spec.root_seed, np.arange(spec.replicates), hold=spec.hold)
+
+
+REPLICATE_STREAM = 1  # SeedSequence(root_seed)'s child that the replicates of a sweep (and a search) fly
+
+
+def seed_rows(root_seed: int, replicates, *, stream: int = REPLICATE_STREAM, hold: str = "none") -> np.ndarray:
+    """(len(replicates), 3) int64: run, forest and noise seeds of the given replicate indices.
+
+    Replicate r's run seed is drawn from child r of child ``stream`` of ``SeedSequence(root_seed)``
+    (``SeedSequence(root_seed, spawn_key=(stream, r))``, what ``.spawn`` gives, for any r without
+    spawning the ones before), and its forest and noise seeds from that run seed. ``hold`` ``"forest"``
+    (``"noise"``) gives every row the forest (noise) seed of replicate 0 of the stream.
+    """
     from uasim.pipeline import derive_seed, seed_streams
 
-    _, replicate_seq = np.random.SeedSequence(spec.root_seed).spawn(2)
-    run_seeds = [derive_seed(child) for child in replicate_seq.spawn(spec.replicates)]
+    indices = [int(r) for r in np.asarray(replicates).ravel()]
+    run_seeds = [derive_seed(np.random.SeedSequence(root_seed, spawn_key=(stream, r))) for r in indices]
     streams = [seed_streams(s) for s in run_seeds]
     forest = [f for f, _ in streams]
     noise = [n for _, n in streams]
-    if spec.hold == "forest":
-        forest = [forest[0]] * len(forest)
-    elif spec.hold == "noise":
-        noise = [noise[0]] * len(noise)
+    if hold != "none" and indices:
+        first = seed_streams(derive_seed(np.random.SeedSequence(root_seed, spawn_key=(stream, 0))))
+        if hold == "forest":
+            forest = [first[0]] * len(forest)
+        elif hold == "noise":
+            noise = [first[1]] * len(noise)
     return np.array([run_seeds, forest, noise], dtype=np.int64).T.reshape(-1, 3)
 
 
@@ -118,6 +135,43 @@ def level_label(value: Any) -> Any:
     return value
 
 
+def point_configs(spec: SweepSpec, points: list[dict[str, Any]]) -> list[Any]:
+    """The FlyConfig (seed 0) of each design point; a point that does not build raises InputError naming it."""
+    configs = []
+    for point in points:
+        try:
+            configs.append(fly_config(apply_levels(spec.base, point)))
+        except InputError as exc:
+            shown = ", ".join(f"{k}={level_label(v)}" for k, v in point.items())
+            raise InputError(f"design point ({shown}) of {spec.source}: {exc}") from None
+    return configs
+
+
+def run_table(spec: SweepSpec, points: list[dict[str, Any]], configs: list[Any], point_idx, replicate,
+              seeds: np.ndarray) -> dict[str, Any]:
+    """The plan table's columns (:data:`PLAN_COLUMNS`, the factors, the suite's mass and power) for runs
+    at ``point_idx`` and ``replicate`` (equal-length int arrays); ``seeds[i]`` is run i's run, forest and
+    noise seeds (the forest seed is -1 at points that fly a scene file). ``run_id`` is left to the caller."""
+    point_idx = np.asarray(point_idx, dtype=np.int64)
+    seeds = np.asarray(seeds, dtype=np.int64).reshape(-1, 3)
+    scene_points = np.array([c.forest_config is None for c in configs], dtype=bool)
+    table = {
+        "case_id": np.array([c.case_id() for c in configs], dtype=object)[point_idx],
+        "point": point_idx,
+        "replicate": np.asarray(replicate, dtype=np.int64),
+        "seed": seeds[:, 0],
+        "forest_seed": np.where(scene_points[point_idx], -1, seeds[:, 1]).astype(np.int64),
+        "noise_seed": seeds[:, 2],
+    }
+    for f in spec.factors:
+        column = [level_label(p[f.path]) for p in points]
+        table[f.path] = [column[i] for i in point_idx]
+    for name in KNOWN_BEFORE_FLIGHT:
+        per_point = np.array([float(getattr(c, name)) for c in configs])
+        table[name] = per_point[point_idx]
+    return table
+
+
 def build_plan(spec: SweepSpec) -> Plan:
     """Every run of ``spec``, with each design point built (and so checked) as a FlyConfig."""
     import pandas as pd
@@ -127,35 +181,13 @@ def build_plan(spec: SweepSpec) -> Plan:
     if n_runs > _MAX_RUNS:
         raise InputError(f"{spec.source} plans {n_runs} runs ({len(points)} design points x {spec.replicates} "
                          f"replicates); at most {_MAX_RUNS} are allowed")
-    configs = []
-    for point in points:
-        try:
-            configs.append(fly_config(apply_levels(spec.base, point)))
-        except InputError as exc:
-            shown = ", ".join(f"{k}={level_label(v)}" for k, v in point.items())
-            raise InputError(f"design point ({shown}) of {spec.source}: {exc}") from None
-    case_ids = [c.case_id() for c in configs]
+    configs = point_configs(spec, points)
     seeds = replicate_seeds(spec)
-    scene_points = np.array([c.forest_config is None for c in configs])
     n_points = len(points)
     point_idx = np.tile(np.arange(n_points), spec.replicates)
     replicate = np.repeat(np.arange(spec.replicates), n_points)
-    forest_seed = np.where(scene_points[point_idx], -1, seeds[replicate, 1])
-    table = {
-        "run_id": np.arange(n_runs, dtype=np.int64),
-        "case_id": np.array(case_ids, dtype=object)[point_idx],
-        "point": point_idx.astype(np.int64),
-        "replicate": replicate.astype(np.int64),
-        "seed": seeds[replicate, 0],
-        "forest_seed": forest_seed.astype(np.int64),
-        "noise_seed": seeds[replicate, 2],
-    }
-    for f in spec.factors:
-        column = [level_label(p[f.path]) for p in points]
-        table[f.path] = [column[i] for i in point_idx]
-    for name in KNOWN_BEFORE_FLIGHT:
-        per_point = np.array([float(getattr(c, name)) for c in configs])
-        table[name] = per_point[point_idx]
+    table = {"run_id": np.arange(n_runs, dtype=np.int64),
+             **run_table(spec, points, configs, point_idx, replicate, seeds[replicate])}
     runs = pd.DataFrame(table)
     digest = hashlib.sha256()
     digest.update(json.dumps({"name": spec.name, "factors": [f.path for f in spec.factors]}).encode())

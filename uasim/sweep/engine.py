@@ -37,7 +37,7 @@ import signal
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -177,39 +177,50 @@ def _write_parquet(path: Path, frame) -> None:
         frame.to_parquet(tmp, index=False, engine="pyarrow", compression="zstd")
 
 
-def _prepare_folder(out_dir: Path, plan) -> None:
-    """Create ``out_dir`` for ``plan``, or check that it already holds this very sweep."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"output {str(out_dir)!r} exists and is not a directory")
-    parent = out_dir.parent if str(out_dir.parent) else Path(".")
-    if not out_dir.exists():
-        if not parent.is_dir():
-            raise InputError(f"output folder {str(parent)!r} does not exist")
-        if not os.access(parent, os.W_OK | os.X_OK):
-            raise InputError(f"output folder {str(parent)!r} is not writable")
-    elif not os.access(out_dir, os.W_OK | os.X_OK):
-        raise InputError(f"output folder {str(out_dir)!r} is not writable")
-    meta_path = out_dir / "sweep.json"
+def prepare_folder(out_dir: Path, *, marker: str, meta: dict[str, Any], id_key: str, kind: str,
+                   describe: Callable[[Mapping[str, Any]], str], first_files: Callable[[Path], None]) -> None:
+    """Create the run folder ``out_dir``, or check that it already holds this very sweep or search.
+
+    ``marker`` (``sweep.json``, ``search-spec.json``) names what a folder holds: ``meta``, whose
+    ``id_key`` entry identifies the results. ``first_files(out_dir)`` writes what must exist before the
+    marker (the sweep's plan); it also runs on a resume, for a folder killed between the two. A folder
+    that holds another one (another id, or no marker while not empty) is refused, naming both
+    (``describe(meta)``: the name and size).
+    """
+    from uasim.fileio import check_output_dir
+
+    check_output_dir(out_dir, overwrite=True)  # where it is; what it holds is checked here
+    meta_path = out_dir / marker
     if out_dir.is_dir() and any(out_dir.iterdir()):
         try:
             held = json.loads(meta_path.read_text())
         except (OSError, ValueError):
-            raise InputError(f"output folder {str(out_dir)!r} is not empty and holds no sweep; "
+            raise InputError(f"output folder {str(out_dir)!r} is not empty and holds no {kind}; "
                              "give a new or empty folder") from None
-        if held.get("sweep_id") != plan.sweep_id:
+        if held.get(id_key) != meta[id_key]:
             raise InputError(
-                f"output folder {str(out_dir)!r} holds another sweep ({held.get('name')!r}, "
-                f"{held.get('runs')} runs, id {held.get('sweep_id')}); this one is {plan.spec.name!r}, "
-                f"{len(plan.runs)} runs, id {plan.sweep_id}: give a new folder to run it"
+                f"output folder {str(out_dir)!r} holds another {kind} ({describe(held)}); this one is "
+                f"{describe(meta)}: give a new folder to run it"
             )
-        if not (out_dir / "plan.parquet").is_file():
-            _write_parquet(out_dir / "plan.parquet", plan.runs)
+        first_files(out_dir)
         (out_dir / "results").mkdir(exist_ok=True)
         return
     out_dir.mkdir(exist_ok=True)
     (out_dir / "results").mkdir(exist_ok=True)
-    _write_parquet(out_dir / "plan.parquet", plan.runs)
-    _write_json(meta_path, sweep_meta(plan))  # last: a folder with sweep.json has its plan
+    first_files(out_dir)
+    _write_json(meta_path, meta)  # last: a folder with its marker has everything written before it
+
+
+def _prepare_folder(out_dir: Path, plan) -> None:
+    """Create ``out_dir`` for ``plan``, or check that it already holds this very sweep."""
+
+    def plan_file(folder: Path) -> None:
+        if not (folder / "plan.parquet").is_file():
+            _write_parquet(folder / "plan.parquet", plan.runs)
+
+    prepare_folder(out_dir, marker="sweep.json", meta=sweep_meta(plan), id_key="sweep_id", kind="sweep",
+                   describe=lambda m: f"{m.get('name')!r}, {m.get('runs')} runs, id {m.get('sweep_id')}",
+                   first_files=plan_file)
 
 
 def _parts(out_dir: Path) -> list[Path]:
@@ -332,11 +343,17 @@ class _PartWriter:
 def _warm_config(plan, run_id: int):
     """A one-second flight for warming up: the given run's design point, carrying every sensor that
     any design point flies (each sensor model has kernels of its own to load); None if it cannot fly."""
+    return warm_config(plan.spec.base, plan.points[int(plan.runs["point"].iloc[run_id])], plan.configs)
+
+
+def warm_config(base: Mapping[str, Any], point: Mapping[str, Any], configs):
+    """A one-second flight at ``point`` (factor path -> level, over ``base``) carrying every sensor of
+    ``configs`` (each sensor model has kernels of its own to load); None if it cannot fly."""
     import copy
 
     from uasim.sweep.spec import apply_levels, fly_config
 
-    kw = apply_levels(plan.spec.base, plan.points[int(plan.runs["point"].iloc[run_id])])
+    kw = apply_levels(base, point)
     sim = kw.setdefault("sim", {})
     if not isinstance(sim, dict):
         return None
@@ -347,7 +364,7 @@ def _warm_config(plan, run_id: int):
         return None
     # The union of the points' sensors, by name (the first point's version of a name wins).
     sensors = {}
-    for config in [first] + list(plan.configs):
+    for config in [first] + list(configs):
         for spec_text, resolved in zip(config.sensors, config.sensor_configs):
             sensors.setdefault(resolved.name, (spec_text, resolved))
     if len(sensors) == len(first.sensor_configs):
@@ -458,6 +475,85 @@ def _workers_ignore_ctrl_c():
         signal.signal(signal.SIGINT, previous)
 
 
+class ClusterSession:
+    """The Dask cluster of one sweep or search, started on first use and closed once.
+
+    ``client()`` starts it the first time: the warm-up flight ``warm`` here (it compiles the kernels into
+    numba's cache if that is cold) in a thread while the cluster starts, then on every worker, with the
+    sweep's Dask settings (:func:`_dask_config`) entered for the cluster's life. ``close(wait=False)``
+    starts the shut-down in a thread (the workers exit while the caller writes its results);
+    ``join()`` waits for it. Times go into ``phases`` (``cluster_and_warm_up_here``, ``warm_up_workers``,
+    ``close_wait``).
+    """
+
+    def __init__(self, workers: int | None, scheduler: str | None, max_retries: int, *, warm=None,
+                 phases: dict[str, float] | None = None) -> None:
+        self.workers, self.scheduler, self.max_retries, self.warm = workers, scheduler, max_retries, warm
+        self.phases = phases if phases is not None else {}
+        self._client = self._cluster = self._settings = self._closing = None
+        self._closed = False
+        self.n_workers = 0
+
+    def client(self):
+        if self._client is not None:
+            return self._client
+        import dask
+
+        t0 = time.perf_counter()
+        warming = None
+        if self.warm is not None:
+            warming = threading.Thread(target=_warm, args=(self.warm,), name="uasim-warm-up", daemon=True)
+            warming.start()
+        settings = dask.config.set(_dask_config(self.max_retries))
+        settings.__enter__()
+        try:
+            client, cluster = _client(self.workers, self.scheduler, self.max_retries)
+        except BaseException:
+            settings.__exit__(None, None, None)
+            raise
+        finally:
+            if warming is not None:
+                warming.join()
+        self._client, self._cluster, self._settings = client, cluster, settings
+        self.phases["cluster_and_warm_up_here"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if self.warm is not None:
+            client.run(_warm_worker, self.warm)
+        self.phases["warm_up_workers"] = time.perf_counter() - t0
+        self.n_workers = (max(1, sum(client.nthreads().values())) if self.scheduler is not None
+                          else (self.workers or os.cpu_count() or 1))
+        return client
+
+    def close(self, *, wait: bool = True) -> None:
+        """Close the cluster (if it was started): now, or with ``wait=False`` in a thread (see :meth:`join`)."""
+        if self._client is None or self._closed:
+            return
+        self._closed = True
+        args = (self._client, self._cluster, self._settings)
+        if wait:
+            _close_then(*args)
+            return
+        self._closing = threading.Thread(target=_close_then, args=args, name="uasim-close-cluster", daemon=True)
+        self._closing.start()
+
+    def join(self) -> None:
+        """Wait for a shut-down that :meth:`close` started in a thread."""
+        if self._closing is not None:
+            t0 = time.perf_counter()
+            self._closing.join()
+            self.phases["close_wait"] = time.perf_counter() - t0
+
+
+def check_run_options(workers: int | None, scheduler: str | None, window: int | None = None) -> None:
+    """InputError for a bad ``workers`` or ``window``, or for both ``workers`` and ``scheduler``."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise InputError(f"workers must be an integer >= 1, got {workers!r}")
+    if workers is not None and scheduler is not None:
+        raise InputError("give workers (a local cluster) or a scheduler address (an existing cluster), not both")
+    if window is not None and (not isinstance(window, int) or window < 1):
+        raise InputError(f"window must be an integer >= 1, got {window!r}")
+
+
 def run_sweep(
     sweep,
     out_dir: str | os.PathLike,
@@ -478,19 +574,12 @@ def run_sweep(
     the flight (config -> record; tests); ``window``: tasks in flight at once (default: twice the
     worker threads). Writes the results and, with ``report``, the report at the end.
     """
-    import dask
-
     from uasim.sweep.design import build_plan
     from uasim.sweep.spec import SweepSpec, load_sweep
 
     t_start = time.perf_counter()
     phases: dict[str, float] = {}
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise InputError(f"workers must be an integer >= 1, got {workers!r}")
-    if workers is not None and scheduler is not None:
-        raise InputError("give workers (a local cluster) or a scheduler address (an existing cluster), not both")
-    if window is not None and (not isinstance(window, int) or window < 1):
-        raise InputError(f"window must be an integer >= 1, got {window!r}")
+    check_run_options(workers, scheduler, window)
     spec = sweep if isinstance(sweep, SweepSpec) else load_sweep(sweep)
     plan = build_plan(spec)
     out_dir = Path(out_dir)
@@ -503,49 +592,32 @@ def run_sweep(
     finished_before = total - len(todo)
     successes = int((finished["outcome"] == "completed").sum())
     ran = 0
-    n_workers = 0
     phases["plan"] = time.perf_counter() - t_start
     if progress is not None:
         progress(finished_before, total, successes)
-    if todo:
-        warm = _warm_config(plan, todo[0]) if warm_up and run_fn is None else None
-        # The warm-up flight here (it compiles the kernels into numba's cache if that is cold) runs in
-        # a thread while the cluster starts; the workers fly theirs only after it, so they only load.
-        t0 = time.perf_counter()
-        warming = None
-        if warm is not None:
-            warming = threading.Thread(target=_warm, args=(warm,), name="uasim-warm-up", daemon=True)
-            warming.start()
-        settings = dask.config.set(_dask_config(spec.max_retries))
-        settings.__enter__()
-        try:
-            client, cluster = _client(workers, scheduler, spec.max_retries)
-        except BaseException:
-            settings.__exit__(None, None, None)
-            raise
-        finally:
-            if warming is not None:
-                warming.join()
-        phases["cluster_and_warm_up_here"] = time.perf_counter() - t0
-        try:
+    session = ClusterSession(workers, scheduler, spec.max_retries, phases=phases,
+                             warm=_warm_config(plan, todo[0]) if todo and warm_up and run_fn is None else None)
+    try:
+        if todo:
+            client = session.client()
+
+            def on_batch(records: list[dict[str, Any]]) -> None:
+                nonlocal ran, successes
+                ran += len(records)
+                successes += sum(row["outcome"] == "completed" for row in records)
+                if progress is not None:
+                    progress(finished_before + ran, total, successes)
+
             t0 = time.perf_counter()
-            if warm is not None:
-                client.run(_warm_worker, warm)
-            phases["warm_up_workers"] = time.perf_counter() - t0
-            n_workers = max(1, sum(client.nthreads().values())) if scheduler is not None else (workers or os.cpu_count() or 1)
-            ran, ok = _run_tasks(client, plan, todo, out_dir, run_fn, window or 2 * n_workers, progress,
-                                 finished_before, successes, total, phases)
-            successes += ok
-        except BaseException:
-            _close(client, cluster)
-            settings.__exit__(None, None, None)
-            raise
-        # The cluster shuts down (its workers exit) while the results are gathered and reported.
-        closing = threading.Thread(target=_close_then, args=(client, cluster, settings), name="uasim-close-cluster",
-                                   daemon=True)
-        closing.start()
-    else:
-        closing = None
+            run_tasks(client, ((r, plan.config_for(r)) for r in todo), key_prefix=f"uasim-run-{plan.sweep_id}",
+                      writer=_PartWriter(out_dir), run_fn=run_fn, window=window or 2 * session.n_workers,
+                      on_batch=on_batch)
+            phases["runs"] = time.perf_counter() - t0
+    except BaseException:
+        session.close()
+        raise
+    # The cluster shuts down (its workers exit) while the results are gathered and reported.
+    session.close(wait=False)
     try:
         t0 = time.perf_counter()
         _PartWriter(out_dir).compact()
@@ -558,40 +630,40 @@ def run_sweep(
             write_report(results, sweep_meta(plan), out_dir)
             phases["report"] = time.perf_counter() - t0
     finally:
-        if closing is not None:
-            t0 = time.perf_counter()
-            closing.join()
-            phases["close_wait"] = time.perf_counter() - t0
+        session.join()
     runs_s = phases.get("runs", 0.0)
     return SweepOutcome(
         out_dir=out_dir, planned=total, finished=int(len(results)), ran_now=ran,
         successes=int((results["outcome"] == "completed").sum()), errors=int((results["outcome"] == "error").sum()),
         startup_s=phases["plan"] + phases.get("cluster_and_warm_up_here", 0.0) + phases.get("warm_up_workers", 0.0),
-        runs_s=runs_s, wall_s=time.perf_counter() - t_start, workers=n_workers, results=results, phases_s=phases,
+        runs_s=runs_s, wall_s=time.perf_counter() - t_start, workers=session.n_workers, results=results,
+        phases_s=phases,
     )
 
 
-def _run_tasks(client, plan, todo, out_dir, run_fn, window, progress, done, successes, total, phases):
-    """Feed ``todo`` through a window of ``window`` tasks; write each batch of finished runs as a part."""
+def run_tasks(client, runs: Iterable[tuple[int, Any]], *, key_prefix: str, writer: _PartWriter,
+              run_fn: Callable | None, window: int,
+              on_batch: Callable[[list[dict[str, Any]]], None] | None = None) -> list[dict[str, Any]]:
+    """Fly ``runs`` (run_id, FlyConfig) as Dask tasks (:func:`execute_run`), ``window`` in flight at once
+    (``runs`` is read as tasks are submitted); write each batch of finished runs as a part (``writer``)
+    and pass it to ``on_batch``. Returns every record, in the order they finished."""
     from distributed import as_completed
     from distributed.client import FutureCancelledError
     from distributed.scheduler import KilledWorker
 
-    writer = _PartWriter(out_dir)
-    pending = iter(todo)
+    pending = iter(runs)
     keys: dict[str, int] = {}
     ac = as_completed()
-    ran = ok = 0
-    t0 = time.perf_counter()
+    done: list[dict[str, Any]] = []
 
     def submit_next() -> bool:
-        run_id = next(pending, None)
-        if run_id is None:
+        item = next(pending, None)
+        if item is None:
             return False
-        key = f"uasim-run-{plan.sweep_id}-{run_id}"
-        payload = {"run_id": run_id, "config": plan.config_for(run_id), "run_fn": run_fn}
-        future = client.submit(execute_run, payload, key=key, pure=False)
-        keys[future.key] = run_id
+        run_id, config = item
+        payload = {"run_id": int(run_id), "config": config, "run_fn": run_fn}
+        future = client.submit(execute_run, payload, key=f"{key_prefix}-{run_id}", pure=False)
+        keys[future.key] = int(run_id)
         ac.add(future)
         return True
 
@@ -616,13 +688,10 @@ def _run_tasks(client, plan, todo, out_dir, run_fn, window, progress, done, succ
             future.release()
             records.append(row)
         writer.write(records)
-        for row in records:
-            ran += 1
-            ok += row["outcome"] == "completed"
-        if progress is not None:
-            progress(done + ran, total, successes + ok)
+        done += records
+        if on_batch is not None:
+            on_batch(records)
         for _ in range(len(batch)):
             if not submit_next():
                 break
-    phases["runs"] = time.perf_counter() - t0
-    return ran, ok
+    return done

@@ -52,8 +52,12 @@ __all__ = [
     "Factor",
     "SweepSpec",
     "apply_levels",
+    "check_keys",
     "fly_config",
     "load_sweep",
+    "read_flights",
+    "read_int",
+    "read_name",
     "spec_from_dict",
     "sweep_from_mapping",
 ]
@@ -141,32 +145,44 @@ def load_sweep(path: str | os.PathLike) -> SweepSpec:
     return sweep_from_mapping(data, source=str(path), base_dir=path.resolve().parent, default_name=default_name)
 
 
-def _int(source: str, key: str, value: Any, lo: int, hi: int) -> int:
+def read_int(source: str, key: str, value: Any, lo: int, hi: int) -> int:
+    """``value`` if it is an integer with ``lo <= value <= hi``; InputError naming ``key`` otherwise."""
     if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
         raise InputError(f"{key} in {source} must be an integer with {lo} <= {key} <= {hi}, got {value!r}")
     return value
 
 
-def sweep_from_mapping(data: Mapping[str, Any], *, source: str = "sweep", base_dir: Path | None = None,
-                       default_name: str = "sweep") -> SweepSpec:
-    """A :class:`SweepSpec` from the plain data of a sweep file (relative paths against ``base_dir``)."""
+def check_keys(data: Any, allowed: tuple[str, ...], source: str, what: str = "sweep") -> None:
+    """InputError unless ``data`` is a table whose keys are all in ``allowed`` (the message lists them)."""
     if not isinstance(data, Mapping):
-        raise InputError(f"{source} must be a table of sweep keys")
-    unknown = sorted(set(data) - set(SWEEP_KEYS))
+        raise InputError(f"{source} must be a table of {what} keys")
+    unknown = sorted(set(data) - set(allowed))
     if unknown:
-        raise InputError(f"unknown key {unknown[0]!r} in {source}; allowed keys: {', '.join(SWEEP_KEYS)}")
+        raise InputError(f"unknown key {unknown[0]!r} in {source}; allowed keys: {', '.join(allowed)}")
+
+
+def read_name(data: Mapping[str, Any], source: str, default_name: str) -> str:
+    """The file's ``name`` (default ``default_name``), stripped; InputError if it is not a non-empty string."""
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name.strip():
         raise InputError(f"name in {source} must be a non-empty string, got {name!r}")
-    root_seed = _int(source, "root_seed", data.get("root_seed", 0), 0, 2**63 - 1)
-    replicates = _int(source, "replicates", data.get("replicates", 1), 1, _MAX_REPLICATES)
+    return name.strip()
+
+
+def sweep_from_mapping(data: Mapping[str, Any], *, source: str = "sweep", base_dir: Path | None = None,
+                       default_name: str = "sweep") -> SweepSpec:
+    """A :class:`SweepSpec` from the plain data of a sweep file (relative paths against ``base_dir``)."""
+    check_keys(data, SWEEP_KEYS, source)
+    name = read_name(data, source, default_name)
+    root_seed = read_int(source, "root_seed", data.get("root_seed", 0), 0, 2**63 - 1)
+    replicates = read_int(source, "replicates", data.get("replicates", 1), 1, _MAX_REPLICATES)
     design = data.get("design", "full-factorial")
     if design not in DESIGNS:
         raise InputError(f"unknown design {design!r} in {source}; choose one of: {', '.join(DESIGNS)}")
     hold = data.get("hold", "none")
     if hold not in HOLDS:
         raise InputError(f"unknown hold {hold!r} in {source}; choose one of: {', '.join(HOLDS)}")
-    max_retries = _int(source, "max_retries", data.get("max_retries", 2), 0, 10)
+    max_retries = read_int(source, "max_retries", data.get("max_retries", 2), 0, 10)
     samples = data.get("samples")
     if design == "full-factorial":
         if samples is not None:
@@ -175,12 +191,22 @@ def sweep_from_mapping(data: Mapping[str, Any], *, source: str = "sweep", base_d
     else:
         if samples is None:
             raise InputError(f"design {design!r} in {source} needs samples = N (the number of design points)")
-        samples = _int(source, "samples", samples, 1, _MAX_SAMPLES)
+        samples = read_int(source, "samples", samples, 1, _MAX_SAMPLES)
         if design == "sobol" and samples & (samples - 1):
             lo = 1 << (samples.bit_length() - 1)
             raise InputError(f"samples in {source} must be a power of 2 for design 'sobol' (its balance properties "
                              f"need one), got {samples}; use {lo} or {2 * lo}")
+    base, factors = read_flights(data, source=source, base_dir=base_dir, design=design)
+    spec = SweepSpec(name=name, root_seed=root_seed, replicates=replicates, design=design, samples=samples,
+                     hold=hold, base=base, factors=tuple(factors), max_retries=max_retries, source=source)
+    if hold == "forest" and base.get("scene") is not None and "scene" not in [f.path for f in factors]:
+        raise InputError(f"hold = \"forest\" in {source} needs a generated forest, but [base] flies a scene file")
+    return spec
 
+
+def read_flights(data: Mapping[str, Any], *, source: str, base_dir: Path | None, design: str) -> tuple[dict, list[Factor]]:
+    """The ``[base]`` table and the ``[[factors]]`` of a sweep (or search) file, checked in full: every
+    key, path and level (each level is built into a FlyConfig). Relative paths against ``base_dir``."""
     base_in = data.get("base", {})
     if not isinstance(base_in, Mapping):
         raise InputError(f"base in {source} must be a table ([base]), got {base_in!r}")
@@ -222,11 +248,7 @@ def sweep_from_mapping(data: Mapping[str, Any], *, source: str = "sweep", base_d
                                      f"suite {', '.join(suite_names)}; every suite flown must hold it")
     for f in factors:
         _check_levels(f, factors, base, source)
-    spec = SweepSpec(name=name.strip(), root_seed=root_seed, replicates=replicates, design=design, samples=samples,
-                     hold=hold, base=base, factors=tuple(factors), max_retries=max_retries, source=source)
-    if hold == "forest" and base.get("scene") is not None and "scene" not in paths:
-        raise InputError(f"hold = \"forest\" in {source} needs a generated forest, but [base] flies a scene file")
-    return spec
+    return base, factors
 
 
 # -- paths -----------------------------------------------------------------------------------------
