@@ -2,12 +2,34 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable, Iterator
+
 import click
 
 
 @click.group()
 def sweep() -> None:
     """Monte Carlo sweeps: plan, run (locally or on a Dask cluster), report, replay one run."""
+
+
+@contextlib.contextmanager
+def _resumable(saved: Callable[[], str]) -> Iterator[None]:
+    """Ctrl-C or SIGTERM inside: one line saying what ``saved()`` kept and how to resume, exit 130."""
+    import signal
+    import sys
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    except KeyboardInterrupt:
+        click.echo(f"uasim: interrupted; {saved()}; run the same command again to resume", err=True)
+        sys.exit(130)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _print_plan(plan) -> None:
@@ -32,24 +54,40 @@ def plan(sweep_file) -> None:
     _print_plan(build_plan(load_sweep(sweep_file)))
 
 
-@sweep.command()
-@click.argument("sweep_file", metavar="SWEEP.toml", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", "output", required=True, type=click.Path(file_okay=False),
-              help="Sweep folder (created; an existing folder of the same sweep is resumed).")
-@click.option("--workers", type=int, default=None, help="Local worker processes [default: one per core].")
-@click.option("--scheduler", default=None, help="Address of an existing Dask scheduler (tcp://host:8786).")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-def run(sweep_file, output, workers, scheduler, quiet) -> None:
-    """Fly every run of SWEEP.toml through dask.distributed; results, plots and report.md in the folder."""
-    import signal
-    import sys
-    from pathlib import Path
+def _run_options(what: str, quiet_help: str):
+    """The options every command that flies on a cluster takes: -o, --workers, --scheduler, --quiet."""
 
+    def add(command):
+        for option in reversed((
+            click.option("-o", "--output", "output", required=True, type=click.Path(file_okay=False),
+                         help=f"{what.capitalize()} folder (created; an existing folder of the same {what} is resumed)."),
+            click.option("--workers", type=int, default=None, help="Local worker processes [default: one per core]."),
+            click.option("--scheduler", default=None, help="Address of an existing Dask scheduler (tcp://host:8786)."),
+            click.option("--quiet", is_flag=True, help=quiet_help),
+        )):
+            command = option(command)
+        return command
+
+    return add
+
+
+def _check_workers(workers: int | None) -> None:
     from uasim.errors import InputError
-    from uasim.sweep.engine import run_sweep
 
     if workers is not None and workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
+
+
+@sweep.command()
+@click.argument("sweep_file", metavar="SWEEP.toml", type=click.Path(dir_okay=False))
+@_run_options("sweep", "No progress bar.")
+def run(sweep_file, output, workers, scheduler, quiet) -> None:
+    """Fly every run of SWEEP.toml through dask.distributed; results, plots and report.md in the folder."""
+    from pathlib import Path
+
+    from uasim.sweep.engine import run_sweep
+
+    _check_workers(workers)
     bar = None
     state = {"done": 0, "total": 0, "ok": 0}
 
@@ -65,20 +103,15 @@ def run(sweep_file, output, workers, scheduler, quiet) -> None:
             bar.__enter__()
         bar.update(done - bar.pos)
 
-    def on_term(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_term)
-    try:
-        outcome = run_sweep(sweep_file, Path(output), workers=workers, scheduler=scheduler, progress=progress)
-    except KeyboardInterrupt:
+    def saved() -> str:
         if bar is not None:
             bar.render_finish()
-        click.echo(f"uasim: interrupted; {state['done']} of {state['total']} runs are saved in {output}; "
-                   "run the same command again to resume", err=True)
-        sys.exit(130)
+        return f"{state['done']} of {state['total']} runs are saved in {output}"
+
+    try:
+        with _resumable(saved):
+            outcome = run_sweep(sweep_file, Path(output), workers=workers, scheduler=scheduler, progress=progress)
     finally:
-        signal.signal(signal.SIGTERM, previous)
         if bar is not None:
             bar.__exit__(None, None, None)
     flown = (f"{outcome.ran_now} flown now on {outcome.workers} workers" if outcome.ran_now
@@ -134,3 +167,45 @@ def replay(sweep_dir, run_id, output, quiet, overwrite) -> None:
     write_flight_outputs(run_, output, overwrite=overwrite)
     click.echo(f"outcome        {run_.summary['outcome']}")
     click.echo(f"report         {Path(output) / 'summary.json'} (map.png, power.png, trajectory.csv)")
+
+
+@sweep.command()
+@click.argument("search_file", metavar="SEARCH.toml", type=click.Path(dir_okay=False))
+@_run_options("search", "No line per batch.")
+@click.option("--max-runs", "max_runs", type=int, default=None,
+              help="The most flights of the search stage [default: the file's max_runs].")
+def search(search_file, output, workers, scheduler, quiet, max_runs) -> None:
+    """Find the candidate of SEARCH.toml with the least objective certified to meet its success target."""
+    from pathlib import Path
+
+    from uasim.errors import InputError
+    from uasim.sweep.search import run_search
+
+    _check_workers(workers)
+    if max_runs is not None and max_runs < 1:
+        raise InputError(f"--max-runs must be >= 1, got {max_runs}")
+    def progress(e: dict) -> None:
+        if not quiet:
+            what = "confirmation" if e["stage"] == "confirm" else "search"
+            click.echo(f"{what:<13}  #{e['rank'] + 1} {e['label']}: {e['successes']}/{e['runs']} completed -> "
+                       f"{e['status']} ({e['search_runs']} search flights)", err=True)
+
+    with _resumable(lambda: f"every finished flight is saved in {output}"):
+        out = run_search(search_file, Path(output), workers=workers, scheduler=scheduler, max_runs=max_runs,
+                         progress=progress)
+    s = out.summary
+    click.echo(f"search         {s['name']}: {s['status']}")
+    if s["winner"] is not None:
+        objective = s["objective"]
+        click.echo(f"winner         {s['winner']['label']} ({objective} {s['winner'][objective]:g})")
+    cf = s["confirmation"]
+    if cf is not None:
+        pct = 100 * s["rule"]["confidence"]
+        click.echo(f"confirmation   {cf['successes']}/{cf['runs']} completed on fresh forests; Clopper-Pearson {pct:g}% "
+                   f"lower bound {100 * cf['clopper_pearson_lower']:.1f}% "
+                   f"({'above' if cf['meets_target'] else 'not above'} the target {100 * s['rule']['target']:g}%)")
+    fl = s["flights"]
+    fixed = f"; fixed-sample design: {fl['fixed_n_design']}" if fl["fixed_n_design"] else ""
+    click.echo(f"flights        {fl['search']} search + {fl['confirmation']} confirmation ({out.flown_now} flown now, "
+               f"{out.wall_s:.0f} s){fixed}")
+    click.echo(f"report         {Path(output) / 'search.md'} (search.json, sequential.png, candidates.png)")

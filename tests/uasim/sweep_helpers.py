@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
+import subprocess
+import time
 from pathlib import Path
 
 
@@ -58,3 +61,68 @@ def fly_checking_threads(config):
     if problems:
         raise RuntimeError("worker settings: " + ", ".join(problems))
     return fly(config)
+
+
+# Success probabilities of the stand-in flight, by the suite's range sensor.
+STUB_SUCCESS = {"generic-2d": 0.3, "generic-2d-5deg": 0.35, "hokuyo-utm-30lx": 0.5, "velodyne-vlp16": 0.995}
+_STUB_INTS = ("waypoints_reached", "waypoints_total", "avoidance_maneuvers", "trees_in_range", "trees_detected",
+              "lidar_hits", "collision_seen")
+
+
+def stub_flight(config, delay_s: float = 0.0):
+    """A stand-in flight for search tests: completed with the probability ``STUB_SUCCESS`` gives the
+    suite's range sensor, decided by one uniform draw from the run seed (so every candidate of a
+    replicate shares it: common random numbers). Waits ``delay_s`` seconds first."""
+    import time
+
+    import numpy as np
+
+    if delay_s:
+        time.sleep(delay_s)
+    p = next(STUB_SUCCESS[c.name] for c in config.sensor_configs if c.name in STUB_SUCCESS)
+    ok = np.random.default_rng(config.seed).random() < p
+    return {"outcome": "completed" if ok else "collision", "collision_what": "" if ok else "crown",
+            **{k: 0 for k in _STUB_INTS}}
+
+
+def fail_on_replicate_stub(config, replicate_seed: int):
+    """:func:`stub_flight`, but raise for the replicate whose run seed is ``replicate_seed``."""
+    if config.seed == replicate_seed:
+        raise RuntimeError(f"sensor driver crashed at seed {config.seed}")
+    return stub_flight(config)
+
+
+def write_toml(path: Path, data: dict) -> Path:
+    """A sweep or search file from plain data (JSON's syntax for these values is valid TOML inline syntax)."""
+    lines = [f"{k} = {json.dumps(v)}" for k, v in data.items() if k not in ("base", "factors")]
+    lines.append("[base]")
+    for k, v in data.get("base", {}).items():
+        if isinstance(v, dict):
+            inner = ", ".join(f"{ik} = {json.dumps(iv)}" for ik, iv in v.items())
+            lines.append(f"{k} = {{ {inner} }}")
+        else:
+            lines.append(f"{k} = {json.dumps(v)}")
+    for f in data.get("factors", []):
+        lines.append("[[factors]]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in f.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def start_in_own_group(cmd: list[str], out: Path, parts: int, cwd: Path | None = None) -> subprocess.Popen:
+    """``cmd`` as a process-group leader, returned once ``out/results`` holds ``parts`` parts (killed on failure)."""
+    proc = subprocess.Popen(cmd, cwd=cwd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and len(list((out / "results").glob("part-*.parquet"))) < parts:
+            assert proc.poll() is None, proc.stderr.read().decode()
+            time.sleep(0.05)
+    except BaseException:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    return proc
+
+
+def stable(results):
+    """A results table without what changes from run to run (times, attempts), in run_id order."""
+    return results.drop(columns=["wall_s", "attempts"]).sort_values("run_id").reset_index(drop=True)

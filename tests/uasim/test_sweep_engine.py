@@ -27,7 +27,6 @@ BASE = {
 }
 SWEEP = {"name": "engine-test", "root_seed": 5, "replicates": 8, "base": BASE,
          "factors": [{"path": "sensor.generic-2d.horizontal_resolution_deg", "levels": [1.0, 5.0]}]}
-VOLATILE = ["wall_s", "attempts"]
 REQUIRED = ["run_id", "case_id", "replicate", "seed", "sensor.generic-2d.horizontal_resolution_deg", "outcome",
             "energy_used_j", "energy_per_km_j", "sensor_energy_j", "distance_m", "duration_s", "waypoints_reached",
             "avoidance_maneuvers", "min_clearance_m", "map_detected_fraction", "total_mass_kg", "sensor_mass_kg",
@@ -39,25 +38,8 @@ def _spec(**changes):
 
 
 def _write_sweep_file(path: Path, **changes) -> Path:
-    """The sweep as a TOML file (JSON's syntax for these values is valid TOML inline syntax)."""
-    data = {**SWEEP, **changes}
-    lines = [f"{k} = {json.dumps(v)}" for k, v in data.items() if k not in ("base", "factors")]
-    lines.append("[base]")
-    for k, v in data["base"].items():
-        if isinstance(v, dict):
-            inner = ", ".join(f"{ik} = {json.dumps(iv)}" for ik, iv in v.items())
-            lines.append(f"{k} = {{ {inner} }}")
-        else:
-            lines.append(f"{k} = {json.dumps(v)}")
-    for f in data["factors"]:
-        lines.append("[[factors]]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in f.items()]
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
-def _stable(results: pd.DataFrame) -> pd.DataFrame:
-    return results.drop(columns=VOLATILE).sort_values("run_id").reset_index(drop=True)
+    """The sweep as a TOML file."""
+    return sweep_helpers.write_toml(path, {**SWEEP, **changes})
 
 
 @pytest.fixture(scope="module")
@@ -97,23 +79,14 @@ def test_two_workers_give_the_same_results_as_one(reference, tmp_path):
     # Each flight also checks its worker's settings: one thread per pool, no malloc trimming.
     two = run_sweep(_spec(), tmp_path / "two", workers=2, report=False, run_fn=sweep_helpers.fly_checking_threads)
     assert two.workers == 2 and two.results["error"].eq("").all(), two.results["error"].unique()
-    pd.testing.assert_frame_equal(_stable(two.results), _stable(reference.results))
+    pd.testing.assert_frame_equal(sweep_helpers.stable(two.results), sweep_helpers.stable(reference.results))
 
 
 def _sweep_in_own_group(sweep_file: Path, out: Path, parts: int) -> subprocess.Popen:
     """`uasim sweep run` as a process-group leader on 1 worker, returned once ``parts`` parts exist."""
     cmd = [sys.executable, "-c", "from uasim.cli.main import main; main()", "sweep", "run", str(sweep_file), "-o", str(out),
            "--workers", "1", "--quiet"]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
-    try:
-        while time.monotonic() < deadline and len(list((out / "results").glob("part-*.parquet"))) < parts:
-            assert proc.poll() is None, proc.stderr.read().decode()
-            time.sleep(0.05)
-    except BaseException:
-        os.killpg(proc.pid, signal.SIGKILL)
-        raise
-    return proc
+    return sweep_helpers.start_in_own_group(cmd, out, parts)
 
 
 def test_sigkill_of_the_process_group_then_the_same_command_resumes(reference, tmp_path):
@@ -133,7 +106,7 @@ def test_sigkill_of_the_process_group_then_the_same_command_resumes(reference, t
     kept = resumed.results.set_index("run_id").loc[partial["run_id"], "wall_s"]
     assert kept.tolist() == partial["wall_s"].tolist()  # their records are the ones written before the kill
     assert len(list((out / "results").glob("part-*.parquet"))) == 1  # merged once the sweep ended
-    pd.testing.assert_frame_equal(_stable(resumed.results), _stable(reference.results))
+    pd.testing.assert_frame_equal(sweep_helpers.stable(resumed.results), sweep_helpers.stable(reference.results))
     again = run_sweep(sweep_file, out, workers=1, report=False)  # a finished sweep runs nothing
     assert again.ran_now == 0 and again.finished == 16
 
@@ -156,7 +129,7 @@ def test_ctrl_c_stops_cleanly_and_the_same_command_resumes(reference, tmp_path):
     assert 2 <= len(saved) < 16
     resumed = run_sweep(sweep_file, out, workers=1, report=False)
     assert resumed.ran_now == 16 - len(saved)
-    pd.testing.assert_frame_equal(_stable(resumed.results), _stable(reference.results))
+    pd.testing.assert_frame_equal(sweep_helpers.stable(resumed.results), sweep_helpers.stable(reference.results))
 
 
 def test_a_run_that_raises_is_recorded_and_the_sweep_goes_on(reference, tmp_path):
@@ -169,8 +142,8 @@ def test_a_run_that_raises_is_recorded_and_the_sweep_goes_on(reference, tmp_path
     assert (res.loc[bad, "outcome"] == "error").all()
     assert res.loc[bad, "error"].str.contains("RuntimeError: sensor driver crashed at seed").all()
     assert res.loc[bad, "energy_used_j"].isna().all() and (res.loc[bad, "sensor_mass_kg"] > 0).all()
-    good = _stable(res[~bad])
-    pd.testing.assert_frame_equal(good, _stable(reference.results[~bad]).reset_index(drop=True), check_like=True)
+    good = sweep_helpers.stable(res[~bad])
+    pd.testing.assert_frame_equal(good, sweep_helpers.stable(reference.results[~bad]).reset_index(drop=True), check_like=True)
     assert (tmp_path / "err" / "report.md").is_file()
 
 
@@ -186,7 +159,7 @@ def test_a_worker_killed_mid_run_is_replaced_and_its_run_retried(reference, tmp_
     assert (res.loc[hit, "attempts"] == 2).all() and (res.loc[~hit, "attempts"] == 1).all()
     assert res["error"].eq("").all()
     ref = reference.results[reference.results["replicate"] < 3]
-    pd.testing.assert_frame_equal(_stable(res), _stable(ref))
+    pd.testing.assert_frame_equal(sweep_helpers.stable(res), sweep_helpers.stable(ref))
 
 
 def test_a_run_that_always_kills_its_worker_ends_as_an_error_after_the_retries(reference, tmp_path):
@@ -225,7 +198,7 @@ def test_an_existing_cluster_by_address(reference, tmp_path):
                                             os.environ.get("OMP_NUM_THREADS"))).values())
         assert seen == [(None, "1")]
         ref = reference.results[reference.results["replicate"] < 2]
-        pd.testing.assert_frame_equal(_stable(out.results), _stable(ref))
+        pd.testing.assert_frame_equal(sweep_helpers.stable(out.results), sweep_helpers.stable(ref))
     finally:
         for p in (worker, scheduler):
             if p is not None:

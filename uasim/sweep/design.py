@@ -34,7 +34,7 @@ from uasim.errors import InputError
 from uasim.sweep.spec import SweepSpec, apply_levels, fly_config
 
 __all__ = ["KNOWN_BEFORE_FLIGHT", "PLAN_COLUMNS", "REPLICATE_STREAM", "Plan", "build_plan", "design_points", "level_label",
-           "point_configs", "replicate_seeds", "run_table", "seed_rows"]
+           "point_configs", "replicate_seeds", "run_table", "seed_rows", "seeded"]
 
 # Columns of plan.parquet before the factor columns, and after them.
 PLAN_COLUMNS = ("run_id", "case_id", "point", "replicate", "seed", "forest_seed", "noise_seed")
@@ -67,9 +67,13 @@ class Plan:
     def config_for(self, run_id: int):
         """The FlyConfig of one planned run, seeds included."""
         row = self.runs.iloc[int(run_id)]
-        forest_seed = int(row["forest_seed"])
-        return self.configs[int(row["point"])].with_seeds(
-            int(row["seed"]), forest_seed=None if forest_seed < 0 else forest_seed, noise_seed=int(row["noise_seed"]))
+        return seeded(self.configs[int(row["point"])], row["seed"], row["forest_seed"], row["noise_seed"])
+
+
+def seeded(config, seed: int, forest_seed: int, noise_seed: int):
+    """``config`` with a planned run's seeds (a forest seed of -1: the point flies a scene file)."""
+    forest_seed = int(forest_seed)
+    return config.with_seeds(int(seed), forest_seed=None if forest_seed < 0 else forest_seed, noise_seed=int(noise_seed))
 
 
 def design_points(spec: SweepSpec) -> list[dict[str, Any]]:

@@ -259,19 +259,29 @@ def gather_results(out_dir: str | os.PathLike, *, write: bool = True):
     plan_path = out_dir / "plan.parquet"
     if not plan_path.is_file():
         raise InputError(f"{str(out_dir)!r} holds no sweep (no plan.parquet); run 'uasim sweep run' into it first")
-    plan = pd.read_parquet(plan_path, engine="pyarrow")
-    done = _read_parts(out_dir)
+    results = join_results(pd.read_parquet(plan_path, engine="pyarrow"), _read_parts(out_dir))
+    if write:
+        write_results(out_dir, results)
+    return results
+
+
+def join_results(plan, done):
+    """The rows of ``plan`` (a table with ``run_id``) joined with the finished records ``done``, by
+    run_id, in run_id order: the plan's columns, the record, then the suite's mass and power and the
+    task's own columns. Planned runs without a record are left out."""
     results = plan.merge(done, on="run_id", how="inner", validate="one_to_one").sort_values("run_id")
     results = results.reset_index(drop=True)
     order = [c for c in plan.columns if c not in ("sensor_mass_kg", "sensor_power_w", "total_mass_kg")]
     order += [c for c in done.columns if c != "run_id" and c not in ("wall_s", "error", "attempts")]
     order += ["total_mass_kg", "sensor_mass_kg", "sensor_power_w", "wall_s", "error", "attempts"]
-    results = results[order]
-    if write:
-        _write_parquet(out_dir / "results.parquet", results)
-        with atomic_path(out_dir / "results.csv") as tmp:
-            results.to_csv(tmp, index=False)
-    return results
+    return results[order]
+
+
+def write_results(out_dir: Path, results) -> None:
+    """``results.parquet`` and ``results.csv`` in ``out_dir``, each written atomically."""
+    _write_parquet(out_dir / "results.parquet", results)
+    with atomic_path(out_dir / "results.csv") as tmp:
+        results.to_csv(tmp, index=False)
 
 
 def read_sweep_meta(out_dir: str | os.PathLike) -> dict[str, Any]:
