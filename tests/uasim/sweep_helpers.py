@@ -92,19 +92,27 @@ def fail_on_replicate_stub(config, replicate_seed: int):
     return stub_flight(config)
 
 
+def _toml_value(value) -> str:
+    """A value in TOML's inline syntax (JSON's, but for tables, which TOML writes ``{ k = v }``)."""
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{json.dumps(k)} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return json.dumps(value)
+
+
 def write_toml(path: Path, data: dict) -> Path:
-    """A sweep or search file from plain data (JSON's syntax for these values is valid TOML inline syntax)."""
-    lines = [f"{k} = {json.dumps(v)}" for k, v in data.items() if k not in ("base", "factors")]
-    lines.append("[base]")
-    for k, v in data.get("base", {}).items():
-        if isinstance(v, dict):
-            inner = ", ".join(f"{ik} = {json.dumps(iv)}" for ik, iv in v.items())
-            lines.append(f"{k} = {{ {inner} }}")
-        else:
-            lines.append(f"{k} = {json.dumps(v)}")
+    """A sweep or search file from plain data: ``base`` and ``candidates`` (when tables) as tables,
+    ``factors`` as an array of tables, everything else (nested tables too) inline."""
+    tables = [k for k in ("base", "candidates") if isinstance(data.get(k), dict)]
+    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if k not in (*tables, "factors")]
+    for table in tables:
+        if table in data:
+            lines.append(f"[{table}]")
+            lines += [f"{json.dumps(k)} = {_toml_value(v)}" for k, v in data[table].items()]
     for f in data.get("factors", []):
         lines.append("[[factors]]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in f.items()]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in f.items()]
     path.write_text("\n".join(lines) + "\n")
     return path
 

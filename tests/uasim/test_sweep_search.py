@@ -22,8 +22,8 @@ from uasim.sweep.spec import sweep_from_mapping
 ROOT = Path(__file__).parents[2]
 SUITES = [["mems-imu", "velodyne-vlp16"], ["mems-imu", "generic-2d"], ["mems-imu", "hokuyo-utm-30lx"]]
 BASE = {"sensors": ["mems-imu", "generic-2d"], "forest": {"size_m": [300.0, 300.0], "density_per_m2": 0.002}}
-SEARCH = {"name": "search-test", "root_seed": 5, "target": 0.7, "delta": 0.15, "batch": 5, "confirm_replicates": 10,
-          "base": BASE, "factors": [{"path": "sensors", "levels": SUITES}]}
+SEARCH = {"name": "search-test", "root_seed": 5, "target": {"probability": 0.7, "delta": 0.15}, "batch": 5,
+          "confirm_replicates": 10, "base": BASE, "candidates": {"sensors": SUITES}}
 
 
 def _spec(**changes):
@@ -54,8 +54,7 @@ def test_candidates_are_ranked_by_the_objective_and_fly_common_replicates():
     by_power = plan_search(_spec(objective="sensor_power_w"))
     assert by_power.order == [1, 0, 2]  # 3.12 W, 8.12 W, 8.52 W
     # Ties (the same mass and power) keep the file's order.
-    tied = plan_search(_spec(factors=[{"path": "sensors", "levels": [["mems-imu", "generic-2d-5deg"],
-                                                                     ["mems-imu", "generic-2d"]]}]))
+    tied = plan_search(_spec(candidates={"sensors": [["mems-imu", "generic-2d-5deg"], ["mems-imu", "generic-2d"]]}))
     assert tied.order == [0, 1]
     # Search replicate r flies what replicate r of a sweep with the same root seed flies, at every candidate.
     sweep = sweep_from_mapping({"name": "s", "root_seed": 5, "replicates": 6, "base": BASE}, source="s.toml")
@@ -151,7 +150,7 @@ def test_a_smaller_budget_is_undecided_and_a_larger_one_resumes_it(reference, tm
 
 
 def test_flights_that_raise_count_as_failures_and_are_reported(tmp_path):
-    spec = _spec(factors=[{"path": "sensors", "levels": SUITES[:2]}], confirm_replicates=0)
+    spec = _spec(candidates={"sensors": SUITES[:2]}, confirm_replicates=0)
     seed = int(seed_rows(5, [1])[0, 0])
     out = run_search(spec, tmp_path / "err", workers=1,
                      run_fn=functools.partial(sweep_helpers.fail_on_replicate_stub, replicate_seed=seed))
@@ -169,8 +168,8 @@ def test_a_tiny_real_search_through_the_command_line(tmp_path, run_cli):
     # Real flights (one 80 m leg in a small forest), to check the path a shipped search takes.
     base = {**BASE, "mission_overrides": {"waypoints_m": [[80.0, 0.0, 10.0]], "start_m": [0.0, 0.0, 10.0],
                                           "start_heading_deg": 0.0, "return_to_origin": False}}
-    data = {**SEARCH, "base": base, "factors": [{"path": "sensors", "levels": SUITES[1:]}], "target": 0.5,
-            "delta": 0.3, "batch": 2, "confirm_replicates": 2, "max_runs": 4}
+    data = {**SEARCH, "base": base, "candidates": {"sensors": SUITES[1:]}, "target": {"probability": 0.5, "delta": 0.3},
+            "batch": 2, "confirm_replicates": 2, "max_runs": 4}
     path = tmp_path / "tiny.toml"
     sweep_helpers.write_toml(path, data)
     r = run_cli("sweep", "search", path, "-o", tmp_path / "real", "--workers", "1")
@@ -188,22 +187,28 @@ def test_a_tiny_real_search_through_the_command_line(tmp_path, run_cli):
         assert len(rows) == c["runs"] and int((rows["outcome"] == "completed").sum()) == c["successes"]
 
 
+T = SEARCH["target"]
 BAD = [
-    ({"target": None}, "search-test.toml needs target = <number>"),
-    ({"delta": None}, "search-test.toml needs delta = <number>"),
-    ({"target": 1.2}, "target must satisfy 0 < target < 1, got 1.2 in"),
-    ({"target": "high"}, "target must be a finite number, got 'high' in"),
-    ({"delta": 0.4}, "delta must satisfy 0 < delta < 1 - target = 0.3"),
-    ({"confidence": 1.0}, "confidence must satisfy 0 < confidence < 1, got 1.0"),
-    ({"beta": 0}, "beta must satisfy 0 < beta < 1, got 0"),
+    ({"target": None}, "search-test.toml needs target = { probability = <p0>, confidence = 0.95 }"),
+    ({"target": {"confidence": 0.95}}, "target in search-test.toml needs probability = <p0>"),
+    ({"target": {**T, "probability": 1.2}}, "target.probability must satisfy 0 < target.probability < 1, got 1.2 in"),
+    ({"target": {**T, "probability": "high"}}, "target.probability must be a finite number, got 'high' in"),
+    ({"target": {**T, "delta": 0.4}}, "target.delta must satisfy 0 < target.delta < 1 - target.probability = 0.3"),
+    ({"target": {**T, "confidence": 1.0}}, "target.confidence must satisfy 0 < target.confidence < 1, got 1.0"),
+    ({"target": {**T, "beta": 0}}, "target.beta must satisfy 0 < target.beta < 1, got 0"),
+    ({"target": {**T, "outcome": "collision"}}, "unknown target outcome 'collision' in search-test.toml; choose one of: completed"),
+    ({"target": {**T, "alpha": 0.05}}, "unknown key 'alpha' in target in search-test.toml; allowed keys: outcome,"),
+    ({"target": 0.9}, "target in search-test.toml must be a table of target keys"),
     ({"batch": 0}, "batch must be an integer >= 1, got 0"),
     ({"confirm_replicates": -5}, "confirm_replicates must be an integer >= 0, got -5"),
-    ({"max_runs": 0}, "max_runs in"),
-    ({"objective": "weight"}, "unknown objective 'weight' in"),
-    ({"replicates": 10}, "unknown key 'replicates' in"),
-    ({"factors": [{"path": "sensor.generic-2d.range_max_m", "range": [10.0, 40.0]}]}, "gives a range; a search's candidates"),
-    ({"factors": [{"path": "sensor.generic-2d.wings", "levels": [1]}]}, "unknown field 'wings' in factor path"),
-    ({"factors": [{"path": "sensors", "levels": [["mems-imu", "no-such-lidar"]]}]}, "no-such-lidar"),
+    ({"max_runs": 0}, "max_runs in search-test.toml must be an integer with 1 <= max_runs"),
+    ({"objective": "weight"}, "unknown objective 'weight' in search-test.toml; choose one of: sensor_mass_kg"),
+    ({"replicates": 10}, "unknown key 'replicates' in search-test.toml; allowed keys:"),
+    ({"candidates": [["mems-imu"]]}, "candidates in search-test.toml must be a table ([candidates])"),
+    ({"candidates": {"sensors": []}}, "levels of factor 'sensors' in search-test.toml must be a non-empty list"),
+    ({"candidates": {"sensor.generic-2d.wings": [1]}}, "unknown field 'wings' in factor path"),
+    ({"candidates": {"aircraft.battery_wh": [60.0, -1.0]}}, "battery_wh must be > 0, got -1.0"),
+    ({"candidates": {"sensors": [["mems-imu", "no-such-lidar"]]}}, "no-such-lidar"),
     ({"base": {"sensors": ["mems-imu"], "forest": {"seed": 3}}}, "sets seed; forests are drawn from root_seed"),
 ]
 
@@ -215,7 +220,7 @@ def test_bad_search_files_are_one_line_and_exit_2(tmp_path, run_cli, changes, me
     sweep_helpers.write_toml(path, data)
     r = run_cli("sweep", "search", path, "-o", tmp_path / "out", "--quiet")
     assert r.code == 2, r.err
-    lines = r.err.strip().splitlines()
+    lines = r.err.replace(str(path), "search-test.toml").strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("uasim: error: ") and message in lines[0], r.err
     assert not (tmp_path / "out").exists()
 
@@ -237,10 +242,12 @@ def test_bad_command_lines_and_folders_are_one_line_and_exit_2(reference, tmp_pa
     r = run_cli("sweep", "search", tmp_path / "broken.toml", "-o", tmp_path / "out")
     assert r.code == 2 and "is not valid TOML" in r.err
     other = tmp_path / "other.toml"
-    sweep_helpers.write_toml(other, {**SEARCH, "target": 0.6})
+    sweep_helpers.write_toml(other, {**SEARCH, "target": {"probability": 0.6, "delta": 0.15}})
     r = run_cli("sweep", "search", other, "-o", reference.out_dir, "--quiet")
     assert r.code == 2 and len(r.err.strip().splitlines()) == 1
     assert "holds another search ('search-test', 3 candidates, id" in r.err
+    r = run_cli("sweep", "report", reference.out_dir)
+    assert r.code == 2 and "holds a design search, not a sweep; run the same 'uasim sweep search'" in r.err
     stray = tmp_path / "stray"
     stray.mkdir()
     (stray / "notes.txt").write_text("mine\n")

@@ -149,7 +149,7 @@ def test_clopper_pearson_lower_bound():
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"target": 1.0, "delta": 0.05}, r"target must satisfy 0 < target < 1, got 1.0"),
-    ({"target": 0.9, "delta": 0.1}, r"delta must satisfy 0 < delta < 1 - target = 0.1 \(p1 = target \+ delta must"),
+    ({"target": 0.9, "delta": 0.1}, r"delta must satisfy 0 < delta < 1 - target = 0.1 \(p1 = p0 \+ delta must be below 1\)"),
     ({"target": 0.9, "delta": -0.01}, r"delta must satisfy"),
     ({"target": 0.9, "delta": 0.05, "confidence": 1.0}, r"confidence must satisfy 0 < confidence < 1, got 1.0"),
     ({"target": 0.9, "delta": 0.05, "beta": 0}, r"beta must satisfy 0 < beta < 1, got 0"),

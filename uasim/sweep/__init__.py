@@ -6,6 +6,8 @@
 - :mod:`uasim.sweep.engine`: runs the plan on a local or existing Dask cluster, resumable, fault
   tolerant; results as Parquet and CSV.
 - :mod:`uasim.sweep.report`: success rates with Wilson intervals, paired tests, Pareto fronts, plots.
+- :mod:`uasim.sweep.search`: the design search, the lightest candidate certified to meet a success
+  target (:mod:`uasim.sweep.sequential`: its decision procedure; :mod:`uasim.sweep.search_report`).
 
 Names are imported from their modules on first use, so importing the package loads neither Dask nor
 pandas.
@@ -25,6 +27,11 @@ _EXPORTS = {
     "SweepOutcome": "uasim.sweep.engine",
     "summarise": "uasim.sweep.report",
     "write_report": "uasim.sweep.report",
+    "SearchSpec": "uasim.sweep.search",
+    "load_search": "uasim.sweep.search",
+    "run_search": "uasim.sweep.search",
+    "SearchRule": "uasim.sweep.sequential",
+    "simulate_search": "uasim.sweep.sequential",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -288,6 +288,9 @@ def read_sweep_meta(out_dir: str | os.PathLike) -> dict[str, Any]:
     """The sweep.json of the sweep folder ``out_dir`` (what :func:`sweep_meta` wrote); InputError if the
     folder holds no sweep or the file cannot be read."""
     meta_path = Path(out_dir) / "sweep.json"
+    if not meta_path.exists() and (Path(out_dir) / "search-spec.json").is_file():
+        raise InputError(f"{str(out_dir)!r} holds a design search, not a sweep; run the same 'uasim sweep search' "
+                         "command again to rewrite its report (nothing is flown again)")
     try:
         return json.loads(meta_path.read_text())
     except FileNotFoundError:

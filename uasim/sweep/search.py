@@ -1,23 +1,27 @@
 """Design search: the lightest candidate that meets a mission-success target, certified sequentially.
 
-A search file is a sweep file's ``[base]`` and ``[[factors]]`` (the candidates: every combination of
-the factors' levels, each checked as a FlyConfig) with the target instead of a replicate count::
+A search file is a sweep file's ``[base]`` with the candidates and the target instead of factors and
+replicates::
 
     name = "lightest-suite"
-    root_seed = 12
+    root_seed = 3
     objective = "sensor_mass_kg"   # minimised: sensor_mass_kg, sensor_power_w or total_mass_kg
-    target = 0.90                  # p0: the success rate (outcome "completed") a candidate must beat
-    delta = 0.05                   # p1 = p0 + delta: a candidate this good is certified w.p. >= 1 - beta
-    confidence = 0.95              # P(the winner really has p > p0) >= confidence
-    beta = 0.10
+    target = { outcome = "completed", probability = 0.9, confidence = 0.95 }   # also delta, beta
     batch = 20                     # flights per look at the evidence
     max_runs = 2000                # the most flights of the search stage
     confirm_replicates = 100       # the winner's confirmation flights, on fresh forests and noise
-    [base]
-    sensors = ["mems-imu", "generic-2d"]
-    [[factors]]
-    path = "sensors"
-    levels = [["mems-imu", "generic-2d"], ["mems-imu", "velodyne-vlp16"]]
+    [base]                         # as in a sweep
+    [base.forest]
+    density_per_m2 = 0.001
+    [candidates]                   # factor paths and their choices; the candidates are every combination
+    sensors = [["mems-imu", "generic-2d"], ["mems-imu", "velodyne-vlp16"]]
+    "aircraft.battery_wh" = [60.0, 100.0]
+
+``target``: ``probability`` p0, the success rate (a flight's outcome ``completed``) a candidate must
+beat; ``confidence`` (default 0.95): the probability that the winner really has p > p0; ``delta``
+(default 0.05): p1 = p0 + delta is the rate a candidate must have to be certified with probability
+>= 1 - ``beta`` (default 0.1). The candidates' paths are a sweep's factor paths, checked the same way
+(each choice built into a FlyConfig).
 
 The decision procedure is :mod:`uasim.sweep.sequential`'s: candidates in objective order (ties broken
 by the other known quantities, then file order), each tested by an SPRT on batches of the common
@@ -57,11 +61,13 @@ from uasim.sweep.design import KNOWN_BEFORE_FLIGHT, REPLICATE_STREAM, level_labe
 from uasim.sweep.sequential import Request, Search, SearchDecision, SearchRule
 from uasim.sweep.spec import SweepSpec, check_keys, read_flights, read_int, read_name
 
-__all__ = ["OBJECTIVES", "SEARCH_KEYS", "SearchOutcome", "SearchPlan", "SearchSpec", "load_search", "plan_search",
+__all__ = ["OBJECTIVES", "SEARCH_KEYS", "TARGET_KEYS", "SearchOutcome", "SearchPlan", "SearchSpec", "load_search", "plan_search",
            "run_search", "search_from_mapping"]
 
-SEARCH_KEYS = ("name", "root_seed", "objective", "target", "delta", "confidence", "beta", "batch", "max_runs",
-               "confirm_replicates", "max_retries", "base", "factors")
+SEARCH_KEYS = ("name", "root_seed", "objective", "target", "batch", "max_runs", "confirm_replicates", "max_retries",
+               "base", "candidates")
+TARGET_KEYS = ("outcome", "probability", "confidence", "delta", "beta")
+SUCCESS_OUTCOMES = ("completed",)  # what a target can count as success
 OBJECTIVES = KNOWN_BEFORE_FLIGHT  # known before any flight, so the ranking costs none
 DEFAULT_MAX_RUNS = 2000
 CONFIRM_STREAM = 2  # SeedSequence(root_seed)'s child that the confirmation flies
@@ -69,7 +75,10 @@ CONFIRM_RUN_ID0 = 1 << 40  # run ids of the confirmation start here (the search'
 MARKER = "search-spec.json"
 _MAX_CANDIDATES = 10_000
 _MAX_RUNS_CAP = 10_000_000
-_SPEC_KEYS = ("objective", "target", "delta", "confidence", "beta", "batch", "confirm_replicates")
+# The rule's settings as the search file names them.
+_FILE_NAMES = {"target": "target.probability", "delta": "target.delta", "confidence": "target.confidence",
+               "beta": "target.beta"}
+_RULE_KEYS = ("target", "delta", "confidence", "beta", "batch", "confirm_replicates")
 
 
 @dataclass(frozen=True)
@@ -91,11 +100,14 @@ class SearchSpec:
         return self.candidates.source
 
     def to_dict(self) -> dict[str, Any]:
-        sweep = self.candidates.to_dict()
-        out = {"name": sweep["name"], "root_seed": sweep["root_seed"], "objective": self.objective}
-        out.update({k: getattr(self.rule, k) for k in _SPEC_KEYS if k != "objective"})
-        out.update(max_runs=self.max_runs, max_retries=sweep["max_retries"], base=sweep["base"], factors=sweep["factors"])
-        return out
+        """Plain data in the search file's form (the file's meaning, not its formatting)."""
+        sweep, rule = self.candidates.to_dict(), self.rule
+        return {"name": sweep["name"], "root_seed": sweep["root_seed"], "objective": self.objective,
+                "target": {"outcome": SUCCESS_OUTCOMES[0], "probability": rule.target, "confidence": rule.confidence,
+                           "delta": rule.delta, "beta": rule.beta},
+                "batch": rule.batch, "max_runs": self.max_runs, "confirm_replicates": rule.confirm_replicates,
+                "max_retries": sweep["max_retries"], "base": sweep["base"],
+                "candidates": {f["path"]: f["levels"] for f in sweep["factors"]}}
 
 
 def load_search(path: str | os.PathLike) -> SearchSpec:
@@ -114,28 +126,36 @@ def search_from_mapping(data: Mapping[str, Any], *, source: str = "search", base
     max_retries = read_int(source, "max_retries", data.get("max_retries", 2), 0, 10)
     objective = data.get("objective", "sensor_mass_kg")
     if objective not in OBJECTIVES:
-        raise InputError(f"unknown objective {objective!r} in {source}; choose one of: {', '.join(OBJECTIVES)}")
-    for key, meaning in (("target", "the success rate to beat, 0 < target < 1"),
-                         ("delta", "target + delta is the rate certified with probability >= 1 - beta")):
-        if key not in data:
-            raise InputError(f"{source} needs {key} = <number> ({meaning})")
+        raise InputError(f"unknown objective {objective!r} in {source}; choose one of: {', '.join(OBJECTIVES)} "
+                         "(quantities known before any flight)")
+    target = data.get("target")
+    if target is None:
+        raise InputError(f"{source} needs target = {{ probability = <p0>, confidence = 0.95 }} (the success rate "
+                         "to beat)")
+    check_keys(target, TARGET_KEYS, f"target in {source}", "target")
+    outcome = target.get("outcome", SUCCESS_OUTCOMES[0])
+    if outcome not in SUCCESS_OUTCOMES:
+        raise InputError(f"unknown target outcome {outcome!r} in {source}; choose one of: {', '.join(SUCCESS_OUTCOMES)}")
+    if "probability" not in target:
+        raise InputError(f"target in {source} needs probability = <p0> (the success rate to beat, 0 < p0 < 1)")
     max_runs = read_int(source, "max_runs", data.get("max_runs", DEFAULT_MAX_RUNS), 1, _MAX_RUNS_CAP)
-    raw_factors = data.get("factors", [])
-    if isinstance(raw_factors, list):
-        for f in raw_factors:
-            if isinstance(f, Mapping) and "range" in f:
-                raise InputError(f"factor {f.get('path')!r} in {source} gives a range; a search's candidates are "
-                                 "the combinations of levels: give levels = [...]")
-    base, factors = read_flights(data, source=source, base_dir=base_dir, design="full-factorial")
+    choices = data.get("candidates", {})
+    if not isinstance(choices, Mapping):
+        raise InputError(f"candidates in {source} must be a table ([candidates]) of factor paths and their choices, "
+                         f"got {choices!r}")
+    raw_factors = [{"path": path, "levels": levels} for path, levels in choices.items()]
+    base, factors = read_flights({"base": data.get("base", {}), "factors": raw_factors}, source=source,
+                                 base_dir=base_dir, design="full-factorial")
     candidates = SweepSpec(name=name, root_seed=root_seed, replicates=1, design="full-factorial", samples=None,
                            hold="none", base=base, factors=tuple(factors), max_retries=max_retries, source=source)
     n_candidates = math.prod(len(f.levels) for f in factors)
     if n_candidates > _MAX_CANDIDATES:
         raise InputError(f"{source} has {n_candidates} candidates; at most {_MAX_CANDIDATES} are allowed")
     try:
-        rule = SearchRule(target=data["target"], delta=data["delta"], confidence=data.get("confidence", 0.95),
-                          beta=data.get("beta", 0.1), batch=data.get("batch", 20), candidates=n_candidates,
-                          confirm_replicates=data.get("confirm_replicates", 100))
+        rule = SearchRule(target=target["probability"], delta=target.get("delta", 0.05),
+                          confidence=target.get("confidence", 0.95), beta=target.get("beta", 0.1),
+                          batch=data.get("batch", 20), candidates=n_candidates,
+                          confirm_replicates=data.get("confirm_replicates", 100), names=_FILE_NAMES)
     except InputError as exc:
         raise InputError(f"{exc} in {source}") from None
     return SearchSpec(candidates=candidates, objective=objective, rule=rule, max_runs=max_runs)
@@ -231,7 +251,7 @@ def plan_search(spec: SearchSpec) -> SearchPlan:
     order = sorted(range(len(points)), key=lambda c: (*(round(known[c][n], 9) for n in tie_breaks), c))
     digest = hashlib.sha256()
     what = {"name": spec.name, "root_seed": spec.candidates.root_seed, "factors": [f.path for f in spec.candidates.factors],
-            "cases": [c.case_id() for c in configs], "rule": {k: getattr(spec.rule, k) for k in _SPEC_KEYS[1:]},
+            "cases": [c.case_id() for c in configs], "rule": {k: getattr(spec.rule, k) for k in _RULE_KEYS},
             "objective": spec.objective}
     digest.update(json.dumps(what, sort_keys=True).encode())
     return SearchPlan(spec=spec, points=points, configs=configs, order=order, known=known,

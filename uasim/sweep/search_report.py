@@ -20,7 +20,8 @@ import numpy as np
 from uasim.errors import InputError
 from uasim.fileio import atomic_path
 from uasim.sweep.report import OUTCOMES, _DPI, _json_ready, _pct, _pct_ci, _save, _table
-from uasim.sweep.sequential import SearchDecision, clopper_pearson_lower, fixed_n, wilson_interval
+from uasim.sweep.sequential import (SearchDecision, clopper_pearson_lower, clopper_pearson_upper, fixed_n,
+                                    wilson_interval)
 
 __all__ = ["search_summary", "write_search_report"]
 
@@ -31,10 +32,12 @@ _STATUS_COLOURS = {"certified": "C2", "rejected": "C3", "undecided": "C1", "unte
 
 
 def _interval_stats(successes: int, runs: int, confidence: float) -> dict[str, Any]:
+    """Rate, Wilson interval and one-sided Clopper-Pearson bounds at ``confidence`` (None without runs)."""
     if runs <= 0:
-        return {"rate": None, "wilson": None, "clopper_pearson_lower": None}
+        return {"rate": None, "wilson": None, "clopper_pearson_lower": None, "clopper_pearson_upper": None}
     return {"rate": successes / runs, "wilson": list(wilson_interval(successes, runs, confidence)),
-            "clopper_pearson_lower": clopper_pearson_lower(successes, runs, confidence)}
+            "clopper_pearson_lower": clopper_pearson_lower(successes, runs, confidence),
+            "clopper_pearson_upper": clopper_pearson_upper(successes, runs, confidence)}
 
 
 def _why(c, rule, decision: SearchDecision, winner_rank: int | None, max_runs: int) -> str:
@@ -180,8 +183,9 @@ def _md(s: Mapping[str, Any]) -> str:
         lines += [f"- Search: {fl['search']} flights; confirmation: {fl['confirmation']}; total {fl['total']}.", ""]
     lines += ["## Plots", "", "![each candidate's test](sequential.png)", "",
               "![success against the objective](candidates.png)", "",
-              "`sequential.png`: each tested candidate's success rate after each batch with its pointwise Wilson band, "
-              "and the test's boundaries as success rates (at or above the upper line it is certified, at or below the lower "
+              "`sequential.png`: each tested candidate's success rate after each batch with its one-sided "
+              f"Clopper-Pearson {100 * rule['confidence']:g}% lower and upper bounds (pointwise: a rule that stopped when "
+              "one of them crossed the target would certify too often, which is why the decision is the SPRT's), and the test's boundaries as success rates (at or above the upper line it is certified, at or below the lower "
               "one rejected; no line where that cannot happen yet). `candidates.png`: success rate (Wilson) against the objective, coloured by decision, with "
               "the winner's confirmation.", "",
               f"Seeds: root_seed {s['seeds']['root_seed']}; the search flies replicates of child 1 of "
@@ -203,8 +207,8 @@ def _plot_sequential(path: Path, s: Mapping[str, Any], rule) -> None:
         h = c["history"]
         n = np.array([e["runs"] for e in h], dtype=float)
         rate = np.array([e["rate"] for e in h])
-        lo = np.array([e["wilson"][0] for e in h])
-        hi = np.array([e["wilson"][1] for e in h])
+        lo = np.array([e["clopper_pearson_lower"] for e in h])
+        hi = np.array([e["clopper_pearson_upper"] for e in h])
         grid = np.arange(1, int(max(n.max(), rule.batch)) + 1, dtype=float)
         certify, reject = rule.boundaries(grid)
         # As success rates, where the count is reachable (no line: that decision cannot happen yet).
@@ -213,7 +217,8 @@ def _plot_sequential(path: Path, s: Mapping[str, Any], rule) -> None:
         ax.plot(grid, np.where(need <= 1.0, need, np.nan), color="C2", lw=1, label="certified at or above")
         ax.plot(grid, np.where(most >= 0.0, most, np.nan), color="C3", lw=1, label="rejected at or below")
         ax.errorbar(n, rate, yerr=np.vstack([rate - lo, hi - rate]), fmt="o-", color=_STATUS_COLOURS[c["status"]],
-                    ms=4, capsize=2, lw=1, label=f"success rate, Wilson {100 * rule.confidence:g}% (pointwise)")
+                    ms=4, capsize=2, lw=1,
+                    label=f"success rate, one-sided Clopper-Pearson {100 * rule.confidence:g}% bounds (pointwise)")
         ax.axhline(rule.target, color="k", ls="--", lw=0.8, label=f"target {rule.target:g}")
         ax.axhline(rule.p1, color="k", ls=":", lw=0.8, label=f"p1 {rule.p1:g}")
         ax.set_ylim(-0.02, 1.02)

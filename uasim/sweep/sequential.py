@@ -33,8 +33,9 @@ n the smallest sample that certifies a candidate at p = p1 with probability >= 1
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,7 +45,7 @@ from scipy import stats
 from uasim.errors import InputError
 
 __all__ = ["CandidateResult", "Confirmation", "Request", "Search", "SearchDecision", "SearchRule", "clopper_pearson_lower",
-           "fixed_n", "simulate_search", "wilson_interval"]
+           "clopper_pearson_upper", "fixed_n", "simulate_search", "wilson_interval"]
 
 STAGES = ("search", "confirm")
 CANDIDATE_STATUSES = ("untested", "testing", "certified", "rejected", "undecided")
@@ -77,28 +78,33 @@ class SearchRule:
     candidates: int = 1
     confirm_replicates: int = 100
 
+    names: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)  # field -> name in messages
+
     def __post_init__(self) -> None:
-        target = _number("target", self.target)
-        delta = _number("delta", self.delta)
+        def name(f: str) -> str:
+            return self.names.get(f, f)
+
+        target = _number(name("target"), self.target)
+        delta = _number(name("delta"), self.delta)
         if not 0.0 < target < 1.0:
-            raise InputError(f"target must satisfy 0 < target < 1, got {self.target!r}")
+            raise InputError(f"{name('target')} must satisfy 0 < {name('target')} < 1, got {self.target!r}")
         if not 0.0 < delta or not target + delta < 1.0:
-            raise InputError(f"delta must satisfy 0 < delta < 1 - target = {1.0 - target:g} "
-                             f"(p1 = target + delta must be below 1), got {self.delta!r}")
-        confidence = _number("confidence", self.confidence)
+            raise InputError(f"{name('delta')} must satisfy 0 < {name('delta')} < 1 - {name('target')} = "
+                             f"{1.0 - target:g} (p1 = p0 + delta must be below 1), got {self.delta!r}")
+        confidence = _number(name("confidence"), self.confidence)
         if not 0.0 < confidence < 1.0:
-            raise InputError(f"confidence must satisfy 0 < confidence < 1, got {self.confidence!r}")
-        beta = _number("beta", self.beta)
+            raise InputError(f"{name('confidence')} must satisfy 0 < {name('confidence')} < 1, got {self.confidence!r}")
+        beta = _number(name("beta"), self.beta)
         if not 0.0 < beta < 1.0:
-            raise InputError(f"beta must satisfy 0 < beta < 1, got {self.beta!r}")
-        for name, lo in (("batch", 1), ("candidates", 1), ("confirm_replicates", 0)):
-            v = getattr(self, name)
+            raise InputError(f"{name('beta')} must satisfy 0 < {name('beta')} < 1, got {self.beta!r}")
+        for f, lo in (("batch", 1), ("candidates", 1), ("confirm_replicates", 0)):
+            v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise InputError(f"{name} must be an integer >= {lo}, got {v!r}")
-        for name, v in (("target", target), ("delta", delta), ("confidence", confidence), ("beta", beta),
-                        ("batch", int(self.batch)), ("candidates", int(self.candidates)),
-                        ("confirm_replicates", int(self.confirm_replicates))):
-            object.__setattr__(self, name, v)
+                raise InputError(f"{name(f)} must be an integer >= {lo}, got {v!r}")
+        for f, v in (("target", target), ("delta", delta), ("confidence", confidence), ("beta", beta),
+                     ("batch", int(self.batch)), ("candidates", int(self.candidates)),
+                     ("confirm_replicates", int(self.confirm_replicates))):
+            object.__setattr__(self, f, v)
 
     @property
     def p1(self) -> float:
@@ -235,6 +241,13 @@ def clopper_pearson_lower(successes: int, runs: int, confidence: float) -> float
     return float(stats.beta.ppf(1.0 - confidence, successes, runs - successes + 1))
 
 
+def clopper_pearson_upper(successes: int, runs: int, confidence: float) -> float:
+    """One-sided Clopper-Pearson upper bound on p at ``confidence`` (``scipy.stats.beta``); 1 without failures."""
+    if successes >= runs:
+        return 1.0
+    return float(stats.beta.ppf(confidence, successes + 1, runs - successes))
+
+
 def wilson_interval(successes: int, runs: int, confidence: float) -> tuple[float, float]:
     """Two-sided Wilson score interval for p at ``confidence``."""
     ci = stats.binomtest(int(successes), int(runs)).proportion_ci(confidence_level=confidence, method="wilson")
@@ -353,7 +366,7 @@ def simulate_search(rule: SearchRule, p_true: Sequence[float], rng: np.random.Ge
     if p.shape != (rule.candidates,):
         raise ValueError(f"p_true must have one probability per candidate ({rule.candidates}), got shape {p.shape}")
     order = list(range(rule.candidates))
-    no_confirm = SearchRule(rule.target, rule.delta, rule.confidence, rule.beta, rule.batch, rule.candidates, 0)
+    no_confirm = dataclasses.replace(rule, confirm_replicates=0)
     winner = np.empty(trials, dtype=np.int64)
     flights = np.empty(trials, dtype=np.int64)
     code = {"none-meets-target": -1, "undecided": -2}
