@@ -185,7 +185,12 @@ def search(search_file, output, workers, scheduler, quiet, max_runs) -> None:
     if max_runs is not None and max_runs < 1:
         raise InputError(f"--max-runs must be >= 1, got {max_runs}")
     def progress(e: dict) -> None:
-        if not quiet:
+        if quiet:
+            return
+        if e["stage"] == "rank":
+            click.echo(f"ranking        {e['label']}: {e['objective']} {e['estimate']:.4g} over {e['runs']} flights",
+                       err=True)
+        else:
             what = "confirmation" if e["stage"] == "confirm" else "search"
             click.echo(f"{what:<13}  #{e['rank'] + 1} {e['label']}: {e['successes']}/{e['runs']} completed -> "
                        f"{e['status']} ({e['search_runs']} search flights)", err=True)
@@ -197,7 +202,7 @@ def search(search_file, output, workers, scheduler, quiet, max_runs) -> None:
     click.echo(f"search         {s['name']}: {s['status']}")
     if s["winner"] is not None:
         objective = s["objective"]
-        click.echo(f"winner         {s['winner']['label']} ({objective} {s['winner'][objective]:g})")
+        click.echo(f"winner         {s['winner']['label']} ({objective} {s['winner']['objective']:.4g})")
     cf = s["confirmation"]
     if cf is not None:
         pct = 100 * s["rule"]["confidence"]

@@ -65,6 +65,8 @@ def fly_checking_threads(config):
 
 # Success probabilities of the stand-in flight, by the suite's range sensor.
 STUB_SUCCESS = {"generic-2d": 0.3, "generic-2d-5deg": 0.35, "hokuyo-utm-30lx": 0.5, "velodyne-vlp16": 0.995}
+# Mean energy per km of the stand-in flight (its draws spread +-50 J/km around these).
+STUB_ENERGY_J_PER_KM = {"generic-2d": 3400.0, "generic-2d-5deg": 3400.0, "hokuyo-utm-30lx": 3300.0, "velodyne-vlp16": 3600.0}
 _STUB_INTS = ("waypoints_reached", "waypoints_total", "avoidance_maneuvers", "trees_in_range", "trees_detected",
               "lidar_hits", "collision_seen")
 
@@ -72,17 +74,19 @@ _STUB_INTS = ("waypoints_reached", "waypoints_total", "avoidance_maneuvers", "tr
 def stub_flight(config, delay_s: float = 0.0):
     """A stand-in flight for search tests: completed with the probability ``STUB_SUCCESS`` gives the
     suite's range sensor, decided by one uniform draw from the run seed (so every candidate of a
-    replicate shares it: common random numbers). Waits ``delay_s`` seconds first."""
+    replicate shares it: common random numbers), with an energy per km around ``STUB_ENERGY_J_PER_KM``.
+    Waits ``delay_s`` seconds first."""
     import time
 
     import numpy as np
 
     if delay_s:
         time.sleep(delay_s)
-    p = next(STUB_SUCCESS[c.name] for c in config.sensor_configs if c.name in STUB_SUCCESS)
-    ok = np.random.default_rng(config.seed).random() < p
+    name = next(c.name for c in config.sensor_configs if c.name in STUB_SUCCESS)
+    u, noise = np.random.default_rng(config.seed).random(2)
+    ok = u < STUB_SUCCESS[name]
     return {"outcome": "completed" if ok else "collision", "collision_what": "" if ok else "crown",
-            **{k: 0 for k in _STUB_INTS}}
+            "energy_per_km_j": STUB_ENERGY_J_PER_KM[name] + 100.0 * (noise - 0.5), **{k: 0 for k in _STUB_INTS}}
 
 
 def fail_on_replicate_stub(config, replicate_seed: int):

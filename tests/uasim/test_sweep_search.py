@@ -149,6 +149,26 @@ def test_a_smaller_budget_is_undecided_and_a_larger_one_resumes_it(reference, tm
     assert more.flown_now == reference.recorded - 12 and _decision(more) == _decision(reference)
 
 
+def test_an_objective_estimated_from_flights_ranks_the_candidates_after_one_batch_of_each(tmp_path):
+    spec = _spec(objective="energy_per_km_j", confirm_replicates=0)
+    events = []
+    out = run_search(spec, tmp_path / "energy", workers=1, run_fn=sweep_helpers.stub_flight, progress=events.append)
+    # The stand-in's energies: Hokuyo 3300, generic-2d 3400, VLP-16 3600 J/km (+-50).
+    assert out.plan.order == [2, 1, 0]
+    assert [e["candidate"] for e in events if e["stage"] == "rank"] == [2, 1, 0]
+    d = out.decision
+    assert d.status == "certified" and d.winner == 0
+    search = out.results[out.results["stage"] == "search"]
+    assert len(search) == d.search_runs == out.flown_now  # the ranking round is counted once
+    assert all(len(search[search["candidate"] == c]) >= 5 for c in range(3))
+    s = out.summary
+    assert s["objective_estimated"] and s["candidates"][0]["objective"] == pytest.approx(
+        search[(search["candidate"] == 2) & (search["replicate"] < 5)]["energy_per_km_j"].mean())
+    assert "estimated from 5 flights of every candidate" in s["statement"]
+    with pytest.raises(InputError, match=r"--max-runs must be at least batch x candidates = 15"):
+        run_search(spec, tmp_path / "small", max_runs=10)
+
+
 def test_flights_that_raise_count_as_failures_and_are_reported(tmp_path):
     spec = _spec(candidates={"sensors": SUITES[:2]}, confirm_replicates=0)
     seed = int(seed_rows(5, [1])[0, 0])

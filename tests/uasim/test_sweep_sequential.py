@@ -178,3 +178,18 @@ def test_the_state_machine_refuses_misuse():
         search.record([True] * 3)
     with pytest.raises(RuntimeError, match="has not decided yet"):
         search.decision()
+
+
+def test_flights_spent_before_the_tests_count_once():
+    # A ranking round flew the first 5 replicates of both candidates: 10 flights before any test.
+    rule = SearchRule(target=0.7, delta=0.15, batch=5, candidates=2, confirm_replicates=0)
+    search = Search(rule, order=[1, 0], max_runs=17, preflown={0: 5, 1: 5})
+    assert search.spent == 10
+    asked = _drive(search, {("search", 1): np.zeros(50, bool), ("search", 0): np.ones(50, bool)})
+    d = search.decision()
+    # Candidate 1 is rejected on its ranking batch (free); candidate 0's ranking batch is free too, then
+    # the 7 flights left of the budget go to it as a full batch and a cut one.
+    assert [(r.candidate, r.start, r.stop) for r in asked] == [(1, 0, 5), (0, 0, 5), (0, 5, 10), (0, 10, 12)]
+    assert d.search_runs == 17 and d.status == "undecided"
+    with pytest.raises(InputError, match="max_runs = 8 is below the 10 flights already spent"):
+        Search(rule, order=[0, 1], max_runs=8, preflown={0: 5, 1: 5})

@@ -5,7 +5,7 @@ replicates::
 
     name = "lightest-suite"
     root_seed = 3
-    objective = "sensor_mass_kg"   # minimised: sensor_mass_kg, sensor_power_w or total_mass_kg
+    objective = "sensor_mass_kg"   # minimised: sensor_mass_kg, sensor_power_w, total_mass_kg, energy_per_km_j
     target = { outcome = "completed", probability = 0.9, confidence = 0.95 }   # also delta, beta
     batch = 20                     # flights per look at the evidence
     max_runs = 2000                # the most flights of the search stage
@@ -22,6 +22,12 @@ beat; ``confidence`` (default 0.95): the probability that the winner really has 
 (default 0.05): p1 = p0 + delta is the rate a candidate must have to be certified with probability
 >= 1 - ``beta`` (default 0.1). The candidates' paths are a sweep's factor paths, checked the same way
 (each choice built into a FlyConfig).
+
+``energy_per_km_j`` is not known before flight: the search first flies one batch of every candidate
+(the ranking round), orders the candidates by their mean energy per km over those flights (flights
+with no energy figure, errors, left out; a candidate without any goes last), and then tests them in
+that order; each test counts its ranking batch as its first. The order is an estimate, not certified;
+the success guarantee holds for any order, even one taken from the flights.
 
 The decision procedure is :mod:`uasim.sweep.sequential`'s: candidates in objective order (ties broken
 by the other known quantities, then file order), each tested by an SPRT on batches of the common
@@ -61,14 +67,16 @@ from uasim.sweep.design import KNOWN_BEFORE_FLIGHT, REPLICATE_STREAM, level_labe
 from uasim.sweep.sequential import Request, Search, SearchDecision, SearchRule
 from uasim.sweep.spec import SweepSpec, check_keys, read_flights, read_int, read_name
 
-__all__ = ["OBJECTIVES", "SEARCH_KEYS", "TARGET_KEYS", "SearchOutcome", "SearchPlan", "SearchSpec", "load_search", "plan_search",
+__all__ = ["ESTIMATED_OBJECTIVES", "KNOWN_OBJECTIVES", "OBJECTIVES", "SEARCH_KEYS", "TARGET_KEYS", "SearchOutcome", "SearchPlan", "SearchSpec", "load_search", "plan_search",
            "run_search", "search_from_mapping"]
 
 SEARCH_KEYS = ("name", "root_seed", "objective", "target", "batch", "max_runs", "confirm_replicates", "max_retries",
                "base", "candidates")
 TARGET_KEYS = ("outcome", "probability", "confidence", "delta", "beta")
 SUCCESS_OUTCOMES = ("completed",)  # what a target can count as success
-OBJECTIVES = KNOWN_BEFORE_FLIGHT  # known before any flight, so the ranking costs none
+KNOWN_OBJECTIVES = KNOWN_BEFORE_FLIGHT  # known before any flight, so the ranking costs none
+ESTIMATED_OBJECTIVES = ("energy_per_km_j",)  # means over flights: a ranking round flies one batch of each first
+OBJECTIVES = KNOWN_OBJECTIVES + ESTIMATED_OBJECTIVES
 DEFAULT_MAX_RUNS = 2000
 CONFIRM_STREAM = 2  # SeedSequence(root_seed)'s child that the confirmation flies
 CONFIRM_RUN_ID0 = 1 << 40  # run ids of the confirmation start here (the search's are replicate * K + candidate)
@@ -126,8 +134,7 @@ def search_from_mapping(data: Mapping[str, Any], *, source: str = "search", base
     max_retries = read_int(source, "max_retries", data.get("max_retries", 2), 0, 10)
     objective = data.get("objective", "sensor_mass_kg")
     if objective not in OBJECTIVES:
-        raise InputError(f"unknown objective {objective!r} in {source}; choose one of: {', '.join(OBJECTIVES)} "
-                         "(quantities known before any flight)")
+        raise InputError(f"unknown objective {objective!r} in {source}; choose one of: {', '.join(OBJECTIVES)}")
     target = data.get("target")
     if target is None:
         raise InputError(f"{source} needs target = {{ probability = <p0>, confidence = 0.95 }} (the success rate "
@@ -158,7 +165,17 @@ def search_from_mapping(data: Mapping[str, Any], *, source: str = "search", base
                           confirm_replicates=data.get("confirm_replicates", 100), names=_FILE_NAMES)
     except InputError as exc:
         raise InputError(f"{exc} in {source}") from None
-    return SearchSpec(candidates=candidates, objective=objective, rule=rule, max_runs=max_runs)
+    spec = SearchSpec(candidates=candidates, objective=objective, rule=rule, max_runs=max_runs)
+    _check_budget(spec, max_runs, f"max_runs in {source}")
+    return spec
+
+
+def _check_budget(spec: SearchSpec, max_runs: int, what: str) -> None:
+    """An estimated objective's ranking round flies one batch of every candidate: the budget must hold it."""
+    need = spec.rule.batch * spec.rule.candidates
+    if spec.objective in ESTIMATED_OBJECTIVES and max_runs < need:
+        raise InputError(f"{what} must be at least batch x candidates = {need} for objective {spec.objective!r} "
+                         f"(its ranking round flies one batch of every candidate), got {max_runs}")
 
 
 @dataclass
@@ -166,7 +183,9 @@ class SearchPlan:
     """The candidates of a search, built and ranked: ``points`` (factor path -> level), ``configs``
     (their FlyConfigs, seed 0), ``order`` (candidate indices, best objective first), ``known``
     (per candidate: the quantities known before flight), and ``search_id`` (a hash of what determines
-    the decisions: the candidates' flights, the seeds' root, the rule; not ``max_runs``)."""
+    the decisions: the candidates' flights, the seeds' root, the rule; not ``max_runs``). With an
+    objective estimated from flights, ``order`` is the file's until :meth:`rank_by` sets it and
+    ``estimates`` holds each candidate's mean and number of flights."""
 
     spec: SearchSpec
     points: list[dict[str, Any]]
@@ -174,6 +193,22 @@ class SearchPlan:
     order: list[int]
     known: list[dict[str, float]]
     search_id: str
+    estimates: dict[int, dict[str, float]] | None = None
+
+    @property
+    def estimated(self) -> bool:
+        return self.spec.objective in ESTIMATED_OBJECTIVES
+
+    def objective_value(self, candidate: int) -> float | None:
+        """The candidate's objective: known, or the estimate that ranked it (None before the ranking)."""
+        if not self.estimated:
+            return self.known[candidate][self.spec.objective]
+        return None if self.estimates is None else self.estimates[candidate]["mean"]
+
+    def rank_by(self, estimates: Mapping[int, Mapping[str, float]]) -> None:
+        """Order the candidates by the estimated objective (a candidate without one goes last)."""
+        self.estimates = {int(c): dict(v) for c, v in estimates.items()}
+        self.order = _ranked(self.known, {c: self.estimates[c]["mean"] for c in range(self.k)}, self.spec.objective)
 
     @property
     def k(self) -> int:
@@ -234,7 +269,8 @@ class SearchPlan:
         """What ``search-spec.json`` records."""
         return {"search_id": self.search_id, "name": self.spec.name, "candidates_total": self.k,
                 "spec": self.spec.to_dict(), "uasim_version": __version__,
-                "candidates": [{"candidate": c, "rank": int(self.order.index(c)), "label": self.label(c),
+                "candidates": [{"candidate": c, "rank": None if self.estimated else int(self.order.index(c)),
+                                "label": self.label(c),
                                 "factors": {p: level_label(v) for p, v in self.points[c].items()},
                                 "case_id": self.configs[c].case_id(), **self.known[c]} for c in range(self.k)]}
 
@@ -246,9 +282,7 @@ def plan_search(spec: SearchSpec) -> SearchPlan:
     points = design_points(spec.candidates)
     configs = point_configs(spec.candidates, points)
     known = [{name: float(getattr(c, name)) for name in KNOWN_BEFORE_FLIGHT} for c in configs]
-    tie_breaks = [spec.objective] + [n for n in KNOWN_BEFORE_FLIGHT if n != spec.objective]
-    # Rounded so that sums of the same masses in another order tie; then the file's order.
-    order = sorted(range(len(points)), key=lambda c: (*(round(known[c][n], 9) for n in tie_breaks), c))
+    order = _ranked(known, None, spec.objective)
     digest = hashlib.sha256()
     what = {"name": spec.name, "root_seed": spec.candidates.root_seed, "factors": [f.path for f in spec.candidates.factors],
             "cases": [c.case_id() for c in configs], "rule": {k: getattr(spec.rule, k) for k in _RULE_KEYS},
@@ -256,6 +290,23 @@ def plan_search(spec: SearchSpec) -> SearchPlan:
     digest.update(json.dumps(what, sort_keys=True).encode())
     return SearchPlan(spec=spec, points=points, configs=configs, order=order, known=known,
                       search_id=digest.hexdigest()[:16])
+
+
+def _ranked(known: list[dict[str, float]], estimate: Mapping[int, float] | None, objective: str) -> list[int]:
+    """Candidate indices by the objective (``estimate[c]`` for an estimated one; NaN last), then the known
+    quantities, rounded so that sums of the same masses in another order tie, then the file's order."""
+    tie_breaks = [n for n in KNOWN_BEFORE_FLIGHT if n != objective]
+    if objective in KNOWN_BEFORE_FLIGHT:
+        tie_breaks.insert(0, objective)
+
+    def key(c: int):
+        first = ()
+        if estimate is not None:
+            v = estimate[c]
+            first = (math.inf if v is None or not math.isfinite(v) else round(v, 9),)
+        return (*first, *(round(known[c][n], 9) for n in tie_breaks), c)
+
+    return sorted(range(len(known)), key=key)
 
 
 @dataclass
@@ -315,6 +366,9 @@ def run_search(
     _clear_temporaries(out_dir)
     done = _read_parts(out_dir)
     outcome_of = dict(zip(done["run_id"].astype("int64").tolist(), done["outcome"].tolist()))
+    energy_of = dict(zip(done["run_id"].astype("int64").tolist(), done["energy_per_km_j"].astype(float).tolist()))
+    cap = max_runs if max_runs is not None else spec.max_runs
+    _check_budget(spec, cap, "--max-runs")
     phases["plan"] = time.perf_counter() - t_start
 
     first = plan.order[0]
@@ -323,19 +377,39 @@ def run_search(
                              if warm_up and run_fn is None else None)
     writer = None
     flown = 0
-    procedure = Search(spec.rule, plan.order, max_runs if max_runs is not None else spec.max_runs)
+
+    def fly(wanted: list[tuple[int, Any]]) -> None:
+        """Fly those of ``wanted`` not recorded yet, as one window of tasks."""
+        nonlocal writer, flown
+        missing = [(run_id, config) for run_id, config in wanted if run_id not in outcome_of]
+        if missing:
+            writer = writer or _PartWriter(out_dir)
+            client = session.client()
+            records = run_tasks(client, missing, key_prefix=f"uasim-search-{plan.search_id}", writer=writer,
+                                run_fn=run_fn, window=2 * session.n_workers)
+            outcome_of.update((int(r["run_id"]), r["outcome"]) for r in records)
+            energy_of.update((int(r["run_id"]), float(r["energy_per_km_j"])) for r in records)
+            flown += len(records)
+
     t_runs = time.perf_counter()
     try:
+        preflown = None
+        if plan.estimated:
+            # The ranking round: the first batch of every candidate (the tests count these flights too).
+            first_batches = [plan.flights(Request("search", c, 0, spec.rule.batch)) for c in range(plan.k)]
+            fly([f for batch in first_batches for f in batch])
+            plan.rank_by({c: _mean_of([energy_of[run_id] for run_id, _ in batch])
+                          for c, batch in enumerate(first_batches)})
+            preflown = {c: spec.rule.batch for c in range(plan.k)}
+            if progress is not None:
+                for c in plan.order:
+                    progress({"stage": "rank", "candidate": c, "rank": plan.order.index(c), "label": plan.label(c),
+                              "runs": plan.estimates[c]["n"], "estimate": plan.estimates[c]["mean"],
+                              "objective": spec.objective, "flown_now": flown})
+        procedure = Search(spec.rule, plan.order, cap, preflown)
         while (request := procedure.request()) is not None:
             wanted = plan.flights(request)
-            missing = [(run_id, config) for run_id, config in wanted if run_id not in outcome_of]
-            if missing:
-                writer = writer or _PartWriter(out_dir)
-                client = session.client()
-                records = run_tasks(client, missing, key_prefix=f"uasim-search-{plan.search_id}", writer=writer,
-                                    run_fn=run_fn, window=2 * session.n_workers)
-                outcome_of.update((int(r["run_id"]), r["outcome"]) for r in records)
-                flown += len(records)
+            fly(wanted)
             procedure.record([outcome_of[run_id] == "completed" for run_id, _ in wanted])
             if progress is not None:
                 progress(_event(plan, procedure, request, flown))
@@ -357,14 +431,20 @@ def run_search(
             from uasim.sweep.search_report import write_search_report
 
             t0 = time.perf_counter()
-            summary = write_search_report(plan, decision, results, out_dir,
-                                          max_runs=max_runs if max_runs is not None else spec.max_runs)
+            summary = write_search_report(plan, decision, results, out_dir, max_runs=cap)
             phases["report"] = time.perf_counter() - t0
     finally:
         session.join()
     return SearchOutcome(out_dir=out_dir, plan=plan, decision=decision, recorded=len(outcome_of), flown_now=flown,
                          workers=session.n_workers, wall_s=time.perf_counter() - t_start, results=results,
                          summary=summary, phases_s=phases)
+
+
+def _mean_of(values: list[float]) -> dict[str, float]:
+    """Mean and count of the finite ``values`` (mean NaN without any)."""
+    x = np.asarray(values, dtype=float)
+    x = x[np.isfinite(x)]
+    return {"mean": float(x.mean()) if x.size else math.nan, "n": int(x.size)}
 
 
 def _event(plan: SearchPlan, procedure: Search, request: Request, flown: int) -> dict[str, Any]:

@@ -26,8 +26,9 @@ from uasim.sweep.sequential import (SearchDecision, clopper_pearson_lower, clopp
 __all__ = ["search_summary", "write_search_report"]
 
 IMAGES = ("sequential.png", "candidates.png")
-_UNITS = {"sensor_mass_kg": "kg", "sensor_power_w": "W", "total_mass_kg": "kg"}
-_WORDS = {"sensor_mass_kg": "sensor mass", "sensor_power_w": "sensor power", "total_mass_kg": "take-off mass"}
+_UNITS = {"sensor_mass_kg": "kg", "sensor_power_w": "W", "total_mass_kg": "kg", "energy_per_km_j": "J/km"}
+_WORDS = {"sensor_mass_kg": "sensor mass", "sensor_power_w": "sensor power", "total_mass_kg": "take-off mass",
+          "energy_per_km_j": "mean energy per km"}
 _STATUS_COLOURS = {"certified": "C2", "rejected": "C3", "undecided": "C1", "untested": "0.6"}
 
 
@@ -66,7 +67,10 @@ def search_summary(plan, decision: SearchDecision, results, *, max_runs: int) ->
         used = search_rows[(search_rows["candidate"] == c.candidate) & (search_rows["replicate"] < c.runs)]
         counts = {o: int((used["outcome"] == o).sum()) for o in OUTCOMES if (used["outcome"] == o).any()}
         entry = {"rank": c.rank, "candidate": c.candidate, "label": plan.label(c.candidate),
-                 "factors": _json_ready(plan.points[c.candidate]), **plan.known[c.candidate], "status": c.status,
+                 "factors": _json_ready(plan.points[c.candidate]), **plan.known[c.candidate],
+                 "objective": plan.objective_value(c.candidate),
+                 "objective_flights": None if plan.estimates is None else plan.estimates[c.candidate]["n"],
+                 "status": c.status,
                  "runs": c.runs, "successes": c.successes, "errors": counts.get("error", 0), "outcomes": counts,
                  **_interval_stats(c.successes, c.runs, conf),
                  "llr": c.history[-1][2] if c.history else None,
@@ -86,9 +90,11 @@ def search_summary(plan, decision: SearchDecision, results, *, max_runs: int) ->
                "total_vs_fixed": None if not fixed_total else (decision.search_runs + confirm_runs) / fixed_total}
     winner = None
     if decision.winner is not None:
-        winner = {"candidate": decision.winner, "label": plan.label(decision.winner), **plan.known[decision.winner]}
+        winner = {"candidate": decision.winner, "label": plan.label(decision.winner), **plan.known[decision.winner],
+                  "objective": plan.objective_value(decision.winner)}
     return _json_ready({
         "name": spec.name, "search_id": plan.search_id, "source": spec.source, "objective": spec.objective,
+        "objective_estimated": plan.estimated,
         "rule": rule.to_dict(), "max_runs": max_runs, "status": decision.status, "statement": _statement(plan, decision),
         "winner": winner, "confirmation": None if decision.confirmation is None else decision.confirmation.to_dict(),
         "candidates": candidates, "flights": flights,
@@ -100,7 +106,9 @@ def _statement(plan, decision: SearchDecision) -> str:
     rule = plan.spec.rule
     words = _WORDS[plan.spec.objective]
     if decision.status == "certified":
-        text = (f"{plan.label(decision.winner)} is the candidate of least {words} certified to complete the mission "
+        least = (f"of least {words} (estimated from {rule.batch} flights of every candidate)" if plan.estimated
+                 else f"of least {words}")
+        text = (f"{plan.label(decision.winner)} is the candidate {least} certified to complete the mission "
                 f"with probability above {rule.target:g} (confidence {rule.confidence:g}); every candidate before "
                 "it in the objective order was rejected.")
         c = decision.confirmation
@@ -116,13 +124,21 @@ def _statement(plan, decision: SearchDecision) -> str:
             "one before it; resume with a larger --max-runs to go on.")
 
 
+def _objective_text(value: float | None, unit: str) -> str:
+    if value is None:
+        return "n/a"
+    return f"{value:.0f} {unit}" if unit == "J/km" else f"{value:.3g} {unit}"
+
+
 def _md(s: Mapping[str, Any]) -> str:
     rule, fl = s["rule"], s["flights"]
     unit = _UNITS[s["objective"]]
     lines = [f"# Design search: {s['name']}", "", f"**{s['statement']}**", ""]
     lines += ["## Decision procedure", "",
-              f"- Candidates ({rule['candidates']}) in order of {_WORDS[s['objective']]} (`{s['objective']}`), "
-              "ties broken by the other known quantities, then file order.",
+              f"- Candidates ({rule['candidates']}) in order of {_WORDS[s['objective']]} (`{s['objective']}`"
+              + (f", the mean over the first {rule['batch']} flights of every candidate: a ranking round whose flights "
+                 "the tests count too; the order is an estimate, not certified" if s["objective_estimated"] else "")
+              + "), ties broken by the other known quantities, then file order.",
               f"- Each candidate in turn: Wald's sequential probability ratio test of H0: p <= p0 = {rule['target']:g} "
               f"against H1: p >= p1 = {rule['p1']:g}, on batches of {rule['batch']} flights of the common "
               "replicates (replicate r flies the same forest and noise at every candidate).",
@@ -142,7 +158,7 @@ def _md(s: Mapping[str, Any]) -> str:
     rows = []
     for c in s["candidates"]:
         rate = _pct_ci(c["rate"], c["wilson"])
-        rows.append([c["rank"] + 1, c["label"], f"{c[s['objective']]:.3g} {unit}", c["status"], c["runs"],
+        rows.append([c["rank"] + 1, c["label"], _objective_text(c["objective"], unit), c["status"], c["runs"],
                      c["successes"], c["errors"], rate,
                      "n/a" if c["clopper_pearson_lower"] is None else _pct(c["clopper_pearson_lower"]),
                      "n/a" if c["llr"] is None else f"{c['llr']:.2f}", c["why"]])
@@ -237,6 +253,11 @@ def _plot_sequential(path: Path, s: Mapping[str, Any], rule) -> None:
     _save(fig, path)
 
 
+def _x(c: Mapping[str, Any]) -> float:
+    """A candidate's objective as a plot coordinate (NaN where it has none)."""
+    return np.nan if c["objective"] is None else float(c["objective"])
+
+
 def _plot_candidates(path: Path, s: Mapping[str, Any], rule) -> None:
     from matplotlib.ticker import PercentFormatter
 
@@ -247,29 +268,25 @@ def _plot_candidates(path: Path, s: Mapping[str, Any], rule) -> None:
     fig, ax = plt.subplots(figsize=(7.0, 4.5), dpi=_DPI)
     for status, colour in _STATUS_COLOURS.items():
         group = [c for c in s["candidates"] if c["status"] == status]
-        if not group:
-            continue
-        x = np.array([c[objective] for c in group], dtype=float)
         flown = [c for c in group if c["runs"] > 0]
         if flown:
-            xf = np.array([c[objective] for c in flown], dtype=float)
             r = np.array([c["rate"] for c in flown])
             err = np.array([[c["rate"] - c["wilson"][0] for c in flown], [c["wilson"][1] - c["rate"] for c in flown]])
-            ax.errorbar(xf, r, yerr=err, fmt="o", color=colour, capsize=3, label=status)
+            ax.errorbar([_x(c) for c in flown], r, yerr=err, fmt="o", color=colour, capsize=3, label=status)
         if len(flown) < len(group):
-            ax.plot(x[[c["runs"] == 0 for c in group]], np.zeros(len(group) - len(flown)), "x", color=colour,
+            ax.plot([_x(c) for c in group if c["runs"] == 0], np.zeros(len(group) - len(flown)), "x", color=colour,
                     label=f"{status} (not flown)")
     # Labels of candidates at the same place are stacked, so ties stay readable.
     seen: dict[tuple, int] = {}
     for c in s["candidates"]:
-        where = (round(c[objective], 9), round(c["rate"] or 0.0, 3))
+        where = (c["objective"], round(c["rate"] or 0.0, 3))
         k = seen[where] = seen.get(where, -1) + 1
-        ax.annotate(c["label"], (c[objective], c["rate"] or 0.0), textcoords="offset points", xytext=(6, 4 - 9 * k),
-                    fontsize=7)
+        ax.annotate(c["label"], (_x(c), c["rate"] or 0.0), textcoords="offset points", xytext=(6, 4 - 9 * k), fontsize=7)
     cf = s["confirmation"]
     if cf is not None:
-        span = max(c[objective] for c in s["candidates"]) - min(c[objective] for c in s["candidates"])
-        x = s["winner"][objective] + 0.015 * (span or abs(s["winner"][objective]) or 1.0)  # beside the search's point
+        values = [x for x in map(_x, s["candidates"]) if np.isfinite(x)]
+        span = max(values) - min(values)
+        x = _x(s["winner"]) + 0.015 * (span or abs(_x(s["winner"])) or 1.0)  # beside the search's point
         ax.errorbar([x], [cf["rate"]], yerr=[[cf["rate"] - cf["wilson"][0]], [cf["wilson"][1] - cf["rate"]]], fmt="D",
                     color="k", mfc="none", capsize=3, label=f"confirmation ({cf['runs']} fresh)")
     ax.axhline(rule.target, color="k", ls="--", lw=0.8, label=f"target {rule.target:g}")

@@ -258,9 +258,13 @@ class Search:
     """The decision procedure as a state machine: ask :meth:`request` which flights to fly next, give
     their outcomes (True for success) to :meth:`record`, until :meth:`request` returns None; then
     :meth:`decision`. ``order``: the candidate indices in objective order; ``max_runs``: the most
-    flights of the search stage (None: no cap; the confirmation's come on top)."""
+    flights of the search stage (None: no cap; the confirmation's come on top); ``preflown``: flights
+    already spent before the tests, per candidate (its first replicates, flown to rank the candidates by
+    an objective estimated from flights): counted in the budget from the start, and not again when a
+    test reaches them."""
 
-    def __init__(self, rule: SearchRule, order: Sequence[int], max_runs: int | None = None) -> None:
+    def __init__(self, rule: SearchRule, order: Sequence[int], max_runs: int | None = None,
+                 preflown: Mapping[int, int] | None = None) -> None:
         if len(order) != rule.candidates or sorted(order) != list(range(rule.candidates)):
             raise InputError(f"order must hold each of the {rule.candidates} candidates once, got {list(order)!r}")
         if max_runs is not None and (isinstance(max_runs, bool) or not isinstance(max_runs, (int, np.integer))
@@ -269,7 +273,10 @@ class Search:
         self.rule, self.max_runs = rule, max_runs
         self.candidates = tuple(CandidateResult(candidate=int(c), rank=i) for i, c in enumerate(order))
         self._ranks = {int(c): i for i, c in enumerate(order)}
-        self.spent = 0
+        self._preflown = {int(c): int(n) for c, n in (preflown or {}).items()}
+        self.spent = sum(self._preflown.values())
+        if max_runs is not None and self.spent > max_runs:
+            raise InputError(f"max_runs = {max_runs} is below the {self.spent} flights already spent")
         self._at = 0  # rank under test
         self._pending: Request | None = None
         self._status: str | None = None  # the search's status once decided
@@ -300,12 +307,14 @@ class Search:
             return None
         current = self.candidates[self._at]
         left = None if self.max_runs is None else self.max_runs - self.spent
-        if left is not None and left <= 0:
+        if left is not None and left <= 0 and self._preflown.get(current.candidate, 0) <= current.runs:
             self._status = "undecided"
             if current.runs:
                 current.status = "undecided"
             return None
-        n = self.rule.batch if left is None else min(self.rule.batch, left)
+        # Replicates flown before the tests cost nothing more.
+        free = max(0, self._preflown.get(current.candidate, 0) - current.runs)
+        n = self.rule.batch if left is None else min(self.rule.batch, left + free)
         current.status = "testing"
         self._pending = Request("search", current.candidate, current.runs, current.runs + n)
         return self._pending
@@ -326,9 +335,10 @@ class Search:
                                               wilson=wilson_interval(s, n, conf), meets_target=lower > self.rule.target)
             return
         current = self.candidates[self._at]
+        free = min(req.runs, max(0, self._preflown.get(current.candidate, 0) - current.runs))
         current.runs += req.runs
         current.successes += int(ok.sum())
-        self.spent += req.runs
+        self.spent += req.runs - free
         current.history.append((current.runs, current.successes, float(self.rule.llr(current.successes, current.runs))))
         verdict = self.rule.verdict(current.successes, current.runs)
         if verdict == "certified":
