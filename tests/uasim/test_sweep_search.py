@@ -167,6 +167,7 @@ def test_an_objective_estimated_from_flights_ranks_the_candidates_after_one_batc
     assert "estimated from 5 flights of every candidate" in s["statement"]
     with pytest.raises(InputError, match=r"--max-runs must be at least batch x candidates = 15"):
         run_search(spec, tmp_path / "small", max_runs=10)
+    assert not (tmp_path / "small").exists()  # refused before the folder is made
 
 
 def test_flights_that_raise_count_as_failures_and_are_reported(tmp_path):

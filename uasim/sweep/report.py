@@ -167,10 +167,11 @@ def _interval(low: Any, high: Any) -> list[float] | None:
 
 def _wilson(successes: int, runs: int) -> tuple[float | None, list[float] | None]:
     """Success rate ``successes / runs`` and its Wilson score interval; (None, None) without runs."""
+    from uasim.sweep.sequential import wilson_interval
+
     if runs <= 0:
         return None, None
-    ci = stats.binomtest(int(successes), int(runs)).proportion_ci(confidence_level=CONFIDENCE_LEVEL, method="wilson")
-    return successes / runs, _interval(ci.low, ci.high)
+    return successes / runs, _interval(*wilson_interval(successes, runs, CONFIDENCE_LEVEL))
 
 
 def _mean_ci(values: np.ndarray) -> dict[str, Any]:

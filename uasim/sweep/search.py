@@ -345,7 +345,8 @@ def run_search(
     file's cap on the search stage's flights. ``progress(event)`` is called after each batch with a dict:
     ``stage``, ``candidate``, ``rank``, ``label``, ``runs``, ``successes`` (the candidate's so far),
     ``status`` (its status after the batch), ``search_runs`` (the search stage's flights so far) and
-    ``flown_now``. ``run_fn`` replaces the flight (config -> record; tests). Writes the results and, with
+    ``flown_now``; with an estimated objective, first one event per candidate with ``stage`` ``"rank"``,
+    its ``estimate`` and ``runs``, in the order found. ``run_fn`` replaces the flight (config -> record; tests). Writes the results and, with
     ``report``, search.md, search.json and the plots.
     """
     from uasim.sweep.engine import (ClusterSession, _clear_temporaries, _PartWriter, _read_parts, check_run_options,
@@ -354,9 +355,12 @@ def run_search(
     t_start = time.perf_counter()
     phases: dict[str, float] = {}
     check_run_options(workers, scheduler)
-    if max_runs is not None:
-        read_int("--max-runs", "max_runs", max_runs, 1, _MAX_RUNS_CAP)
+    if max_runs is not None and (isinstance(max_runs, bool) or not isinstance(max_runs, int)
+                                 or not 1 <= max_runs <= _MAX_RUNS_CAP):
+        raise InputError(f"max_runs must be an integer with 1 <= max_runs <= {_MAX_RUNS_CAP}, got {max_runs!r}")
     spec = search if isinstance(search, SearchSpec) else load_search(search)
+    cap = max_runs if max_runs is not None else spec.max_runs
+    _check_budget(spec, cap, "--max-runs")
     plan = plan_search(spec)
     out_dir = Path(out_dir)
     meta = plan.meta()
@@ -367,8 +371,6 @@ def run_search(
     done = _read_parts(out_dir)
     outcome_of = dict(zip(done["run_id"].astype("int64").tolist(), done["outcome"].tolist()))
     energy_of = dict(zip(done["run_id"].astype("int64").tolist(), done["energy_per_km_j"].astype(float).tolist()))
-    cap = max_runs if max_runs is not None else spec.max_runs
-    _check_budget(spec, cap, "--max-runs")
     phases["plan"] = time.perf_counter() - t_start
 
     first = plan.order[0]
