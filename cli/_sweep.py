@@ -19,13 +19,17 @@ def _resumable(saved: Callable[[], str]) -> Iterator[None]:
     import signal
     import sys
 
+    from uasim.cli.main import _interruption
+
     def on_term(signum, frame):
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, on_term)
     try:
         yield
-    except KeyboardInterrupt:
+    except BaseException as exc:  # bare, or wrapped by compiled code (see _interruption)
+        if not isinstance(_interruption(exc), KeyboardInterrupt):
+            raise
         click.echo(f"uasim: interrupted; {saved()}; run the same command again to resume", err=True)
         sys.exit(130)
     finally:

@@ -66,6 +66,22 @@ def _terminate(signum, frame):  # noqa: ARG001 - the signal handler's signature
     raise Terminated(signum)
 
 
+def _interruption(exc: BaseException) -> BaseException | None:
+    """The Terminated or KeyboardInterrupt behind ``exc``, if any.
+
+    A signal handler's exception raised while compiled code runs (a numba kernel's dispatch) comes out
+    wrapped, as a SystemError whose cause is the interruption; the unwinding has removed the
+    temporaries all the same, so the run ends as if the interruption had come out bare.
+    """
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, (Terminated, KeyboardInterrupt)):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Run the command line; bad input and usage errors print one line and exit with status 2.
 
@@ -88,14 +104,20 @@ def main(argv: Sequence[str] | None = None) -> None:
     except click.ClickException as exc:
         click.echo(f"uasim: error: {exc.format_message()}", err=True)
         sys.exit(exc.exit_code)
-    except (click.exceptions.Abort, KeyboardInterrupt):
+    except click.exceptions.Abort:
         click.echo("uasim: aborted", err=True)
         sys.exit(130)
-    except Terminated as exc:
-        click.echo(f"uasim: terminated by {signal.Signals(exc.args[0]).name}", err=True)
-        sys.exit(128 + exc.args[0])
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
+    except BaseException as exc:
+        cause = _interruption(exc)
+        if isinstance(cause, Terminated):
+            click.echo(f"uasim: terminated by {signal.Signals(cause.args[0]).name}", err=True)
+            sys.exit(128 + cause.args[0])
+        if isinstance(cause, KeyboardInterrupt):
+            click.echo("uasim: aborted", err=True)
+            sys.exit(130)
+        raise
     sys.exit(0)
 
 

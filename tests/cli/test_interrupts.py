@@ -157,3 +157,35 @@ def test_las_bytes_do_not_depend_on_the_day(room, tmp_path):
     a, b = (tmp_path / "a" / "generic-2d.las").read_bytes(), (tmp_path / "b" / "generic-2d.las").read_bytes()
     assert a == b
     assert laspy.read(tmp_path / "a" / "generic-2d.las").header.creation_date == LAS_CREATION_DATE
+
+
+@pytest.mark.parametrize("wrapped", [False, True])
+def test_an_interruption_wrapped_by_compiled_code_ends_as_the_interruption(run_cli, monkeypatch, wrapped):
+    """A signal handler's exception raised inside a numba kernel's dispatch comes out as a SystemError
+    whose cause is the interruption; it must end the run as the bare interruption does."""
+    from uasim.cli import _sensors, main
+
+    def interrupted(*args, **kwargs):
+        if not wrapped:
+            raise main.Terminated(signal.SIGTERM)
+        try:
+            raise main.Terminated(signal.SIGTERM)
+        except main.Terminated as exc:
+            raise SystemError("CPUDispatcher(<function _returns_kernel>) returned a result with an exception set") \
+                from exc
+
+    monkeypatch.setattr(_sensors.sensors, "callback", interrupted)
+    res = run_cli("sensors", "list")
+    assert res.code == 128 + signal.SIGTERM
+    assert res.err.strip() == "uasim: terminated by SIGTERM"
+
+
+def test_an_unrelated_system_error_still_shows_its_traceback(run_cli, monkeypatch):
+    from uasim.cli import _sensors
+
+    def broken(*args, **kwargs):
+        raise SystemError("a bug")
+
+    monkeypatch.setattr(_sensors.sensors, "callback", broken)
+    with pytest.raises(SystemError, match="a bug"):
+        run_cli("sensors", "list")
