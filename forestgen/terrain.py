@@ -12,11 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uasim.forestgen.textures import GROUND_TILE_M
+
 __all__ = ["Terrain", "make_terrain"]
 
 _MAX_CELLS_PER_SIDE = 512  # bounds the mesh at ~0.5 M triangles whatever the region size
 _FLAT_CELLS_PER_SIDE = 8
-_UV_TILE_M = 4.0  # one texture repeat every 4 m of ground
 
 
 @dataclass(frozen=True)
@@ -24,7 +25,8 @@ class Terrain:
     """A height field over ``bounds_m`` on an (nx+1) x (ny+1) vertex grid.
 
     ``vertices`` (V, 3) metres in the world frame, ``faces`` (F, 3) counter-clockwise seen from above
-    (normals up), ``uv`` (V, 2) texture coordinates repeating every 4 m, ``normals`` (V, 3) unit.
+    (normals up), ``uv`` (V, 2) texture coordinates ``(x, y) / GROUND_TILE_M`` (one repeat of the ground
+    maps, 85.3 m), ``normals`` (V, 3) unit.
     """
 
     bounds_m: tuple[float, float, float, float]
@@ -117,7 +119,7 @@ def make_terrain(
     v00, v10 = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
     v01, v11 = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
     faces = np.concatenate([np.column_stack([v00, v10, v11]), np.column_stack([v00, v11, v01])]).astype(np.int32)
-    uv = (vertices[:, :2] - [xmin, ymin]) / _UV_TILE_M
+    uv = vertices[:, :2] / GROUND_TILE_M  # world (x, y): the ground pattern is a function of position
     # Vertex normals from the height-field gradient (central differences).
     dzdx = np.gradient(heights, xs, axis=1) if nx > 1 else np.zeros_like(heights)
     dzdy = np.gradient(heights, ys, axis=0) if ny > 1 else np.zeros_like(heights)

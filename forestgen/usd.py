@@ -8,6 +8,7 @@ trees stay small and fast to write and to read.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import re
@@ -20,8 +21,10 @@ from uasim import __version__
 from uasim.errors import InputError
 from uasim.fileio import atomic_path
 from uasim.progress import Phase, no_phase
+from uasim.forestgen.textures import LEAF_TRANSMITTANCE
 
-__all__ = ["USD_SUFFIXES", "open_stage", "read_tree_table", "scene_info", "validate_stage", "write_usd"]
+__all__ = ["USD_SUFFIXES", "open_stage", "read_texture_files", "read_tree_table", "scene_info", "texture_folder",
+           "validate_stage", "write_texture_files", "write_usd"]
 
 USD_SUFFIXES = (".usda", ".usdc", ".usd")
 FOREST_PATH = "/World/Forest"
@@ -47,15 +50,47 @@ def _check_suffix(path: Path) -> None:
         raise InputError(f"output {str(path)!r} must end in one of {', '.join(USD_SUFFIXES)}")
 
 
-def _material(stage, name: str, albedo, roughness: float, reflectance: float):
+def _material(stage, name: str, albedo, roughness: float, reflectance: float, maps: dict[str, str] | None = None):
+    """A UsdPreviewSurface material; with ``maps`` (map name -> asset path of a PNG) its diffuseColor and
+    normal come from UsdUVTexture readers of the mesh's ``st`` (the albedo as the texture's fallback)."""
     Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, Vt = _pxr()
-    mat = UsdShade.Material.Define(stage, f"/World/Looks/{name}")
-    shader = UsdShade.Shader.Define(stage, f"/World/Looks/{name}/PreviewSurface")
+    root = f"/World/Looks/{name}"
+    mat = UsdShade.Material.Define(stage, root)
+    shader = UsdShade.Shader.Define(stage, f"{root}/PreviewSurface")
     shader.CreateIdAttr("UsdPreviewSurface")
-    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*map(float, albedo)))
+    diffuse = shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    diffuse.Set(Gf.Vec3f(*map(float, albedo)))
     shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
     shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
     mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    if maps:
+        reader = UsdShade.Shader.Define(stage, f"{root}/TexCoords")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+        st = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+        for map_name in ("albedo", "normal"):
+            tex = UsdShade.Shader.Define(stage, f"{root}/{map_name.capitalize()}Map")
+            tex.CreateIdAttr("UsdUVTexture")
+            tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(maps[map_name]))
+            tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st)
+            tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("repeat")
+            tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("repeat")
+            rgb = tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+            if map_name == "normal":
+                tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+                tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(2.0, 2.0, 2.0, 1.0))
+                tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(-1.0, -1.0, -1.0, 0.0))
+                shader.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(rgb)
+            else:
+                tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+                tex.CreateInput("fallback", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*map(float, albedo), 1.0))
+                diffuse.ConnectToSource(rgb)
+        if "translucency" in maps:  # UsdPreviewSurface has no input for it: renderers that know it read these
+            prim = mat.GetPrim()
+            prim.CreateAttribute("uasim:translucencyTexture", Sdf.ValueTypeNames.Asset, custom=True).Set(
+                Sdf.AssetPath(maps["translucency"]))
+            prim.CreateAttribute("uasim:leafTransmittance", Sdf.ValueTypeNames.Float, custom=True).Set(
+                float(LEAF_TRANSMITTANCE))
     mat.GetPrim().CreateAttribute("uasim:lidarReflectance", Sdf.ValueTypeNames.Float, custom=True).Set(
         float(reflectance)
     )
@@ -114,6 +149,100 @@ def _light_rotation(azimuth_deg: float, elevation_deg: float):
     return (0.0, 90.0 - elevation_deg, azimuth_deg)
 
 
+class _Textures:
+    """PNG maps written beside the USD file, in ``<stem>_textures/``, each once and atomically; asset paths
+    relative to the file (``./<stem>_textures/<name>.png``)."""
+
+    def __init__(self, usd_path: Path):
+        self.folder = texture_folder(usd_path)
+        self.written: dict[str, str] = {}
+
+    def write(self, name: str, data: bytes) -> str:
+        if name not in self.written:
+            self.folder.mkdir(exist_ok=True)
+            with atomic_path(self.folder / f"{name}.png") as tmp:
+                tmp.write_bytes(data)
+            self.written[name] = f"./{self.folder.name}/{name}.png"
+        return self.written[name]
+
+    def material_maps(self, kind: str, name: str, albedo) -> dict[str, str]:
+        """Bake and write the maps of material ``name`` (texture kind ``kind``); map name -> asset path."""
+        albedo = tuple(float(c) for c in albedo)
+        return {m: self.write(f"{name}_{m}", _map_png(kind, albedo, m)) for m in _map_names(kind)}
+
+
+def _map_names(kind: str) -> tuple[str, ...]:
+    return ("albedo", "normal", "translucency") if kind == "foliage" else ("albedo", "normal")
+
+
+@functools.lru_cache(maxsize=64)
+def _map_png(kind: str, albedo: tuple[float, float, float], map_name: str) -> bytes:
+    """PNG bytes of one baked map (cached: a sweep writes the same maps for every forest)."""
+    from uasim.forestgen.textures import bake_maps, png_bytes
+
+    return png_bytes(bake_maps(kind, albedo)[map_name])
+
+
+@functools.lru_cache(maxsize=8)
+def _sky_png(azimuth_deg: float, elevation_deg: float) -> tuple[bytes, float]:
+    """PNG bytes of the baked sky and its radiance scale (see :func:`uasim.forestgen.sky.bake_sky`)."""
+    from uasim.forestgen.sky import bake_sky, sun_direction_w
+    from uasim.forestgen.textures import png_bytes, srgb_from_linear
+
+    sky_map, scale, _ = bake_sky(sun_direction_w(azimuth_deg, elevation_deg))
+    return png_bytes(srgb_from_linear(sky_map)), scale
+
+
+def texture_folder(usd_path: str | os.PathLike) -> Path:
+    """The folder of texture maps that :func:`write_usd` writes beside ``usd_path``: ``<stem>_textures``."""
+    usd_path = Path(usd_path)
+    return usd_path.parent / f"{usd_path.stem}_textures"
+
+
+def read_texture_files(usd_path: str | os.PathLike) -> dict[str, bytes]:
+    """The texture maps beside a forest file, file name -> bytes (empty when there are none): what a
+    copy of the file needs in ``texture_folder(copy)`` (:func:`write_texture_files`)."""
+    folder = texture_folder(usd_path)
+    return {p.name: p.read_bytes() for p in sorted(folder.glob("*.png"))} if folder.is_dir() else {}
+
+
+def write_texture_files(usd_path: str | os.PathLike, files: dict[str, bytes]) -> None:
+    """Write maps read by :func:`read_texture_files` beside ``usd_path`` (a copy of the forest file)."""
+    if files:
+        folder = texture_folder(usd_path)
+        folder.mkdir(exist_ok=True)
+        for name, data in files.items():
+            with atomic_path(folder / name) as tmp:
+                tmp.write_bytes(data)
+
+
+def _lights(stage, textures: _Textures) -> None:
+    """The sun (a DistantLight of the sun's angular diameter, normalised: its intensity is the
+    illuminance on a surface facing it) and the sky (a DomeLight with the Preetham sky baked for the
+    same sun, lat-long). Units: :mod:`uasim.forestgen.sky`."""
+    Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, Vt = _pxr()
+    from uasim.forestgen.sky import SUN_ILLUMINANCE_UNITS
+
+    sun = UsdLux.DistantLight.Define(stage, "/World/Sun")
+    sun.CreateIntensityAttr(float(SUN_ILLUMINANCE_UNITS))
+    sun.CreateNormalizeAttr(True)
+    sun.CreateAngleAttr(0.53)  # the sun's mean apparent diameter, degrees
+    sun.CreateColorAttr(Gf.Vec3f(1.0, 0.96, 0.9))
+    UsdGeom.XformCommonAPI(sun.GetPrim()).SetRotate(Gf.Vec3f(*_light_rotation(_SUN_AZIMUTH_DEG, _SUN_ELEVATION_DEG)))
+    sky_png, scale = _sky_png(_SUN_AZIMUTH_DEG, _SUN_ELEVATION_DEG)
+    sky = UsdLux.DomeLight.Define(stage, "/World/Sky")
+    sky.CreateTextureFileAttr(Sdf.AssetPath(textures.write("sky_preetham", sky_png)))
+    sky.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+    sky.CreateIntensityAttr(float(scale))
+    sky.CreateColorAttr(Gf.Vec3f(1.0, 1.0, 1.0))
+    # A lat-long dome's own frame has its pole on +y and the map's centre on +z; this turns them to the
+    # stage's +z and +x, the layout bake_sky writes (Blender's importer, which follows usdview, then
+    # maps it to its world unrotated).
+    UsdGeom.XformCommonAPI(sky.GetPrim()).SetRotate(Gf.Vec3f(90.0, 0.0, 90.0))
+    for attr, value in (("uasim:sunAzimuthDeg", _SUN_AZIMUTH_DEG), ("uasim:sunElevationDeg", _SUN_ELEVATION_DEG)):
+        sky.GetPrim().CreateAttribute(attr, Sdf.ValueTypeNames.Float, custom=True).Set(float(value))
+
+
 def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) -> Path:
     """Write ``forest`` (a :class:`uasim.forestgen.Forest`) to ``path`` (.usda text, .usdc or .usd binary).
 
@@ -130,6 +259,7 @@ def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) ->
     phase = phase or no_phase
     phase("building meshes")
     config, table, terrain = forest.config, forest.table, forest.terrain
+    textures = _Textures(path)
     with atomic_path(path) as tmp:
         args = {"format": "usdc"} if path.suffix.lower() == ".usd" else {}
         layer = Sdf.Layer.CreateNew(str(tmp), args=args)
@@ -153,28 +283,22 @@ def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) ->
         )
 
         UsdGeom.Scope.Define(stage, "/World/Looks")
-        ground_mat = _material(stage, "Ground", _GROUND_ALBEDO, 0.95, _GROUND_REFLECTANCE)
+        ground_mat = _material(stage, "Ground", _GROUND_ALBEDO, 0.95, _GROUND_REFLECTANCE,
+                               textures.material_maps("ground", "ground", _GROUND_ALBEDO))
         ground = _mesh(stage, "/World/Terrain", terrain.vertices, terrain.faces, terrain.normals, terrain.uv, ground_mat)
         _labels(ground.GetPrim(), **{"class": "ground"})
 
-        sun = UsdLux.DistantLight.Define(stage, "/World/Sun")
-        sun.CreateIntensityAttr(3.0)
-        sun.CreateAngleAttr(0.53)  # the sun's apparent diameter, degrees
-        sun.CreateColorAttr(Gf.Vec3f(1.0, 0.96, 0.9))
-        UsdGeom.XformCommonAPI(sun.GetPrim()).SetRotate(
-            Gf.Vec3f(*_light_rotation(_SUN_AZIMUTH_DEG, _SUN_ELEVATION_DEG))
-        )
-        sky = UsdLux.DomeLight.Define(stage, "/World/Sky")
-        sky.CreateIntensityAttr(0.6)
-        sky.CreateColorAttr(Gf.Vec3f(0.55, 0.7, 1.0))
+        _lights(stage, textures)
 
         instancer = UsdGeom.PointInstancer.Define(stage, FOREST_PATH)
         UsdGeom.Scope.Define(stage, PROTOTYPES_PATH)
         proto_paths = []
         for name in config.species:
             sp = get_species(name)
-            bark = _material(stage, f"Bark_{name}", sp.bark_color, 0.9, sp.bark_lidar_reflectance)
-            foliage = _material(stage, f"Foliage_{name}", sp.foliage_color, 0.7, sp.foliage_lidar_reflectance)
+            bark = _material(stage, f"Bark_{name}", sp.bark_color, 0.9, sp.bark_lidar_reflectance,
+                             textures.material_maps("bark", f"bark_{name}", sp.bark_color))
+            foliage = _material(stage, f"Foliage_{name}", sp.foliage_color, 0.7, sp.foliage_lidar_reflectance,
+                                textures.material_maps("foliage", f"foliage_{name}", sp.foliage_color))
             ppath = f"{PROTOTYPES_PATH}/{name}"
             proto = UsdGeom.Xform.Define(stage, ppath)
             prim = proto.GetPrim()

@@ -38,6 +38,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from uasim.errors import InputError
+from uasim.forestgen.textures import (BARK_V_TEXELS, GROUND_COARSE_PER_M, GROUND_FINE_OFFSET, GROUND_FINE_PER_M,
+                                       bake_noise as _bake, bark_factor, ground_colour, ground_terms,
+                                       hash01 as _hash01, noise2, noise3)
+from uasim.forestgen.textures import smoothstep as _smoothstep
 
 __all__ = [
     "KINDS",
@@ -224,63 +228,13 @@ def sky_radiance(dirs_w: np.ndarray, lighting: Lighting, *, disk: bool | None = 
 # ---- procedural noise textures ------------------------------------------------------------------
 
 
-def _hash01(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray, seed: int) -> np.ndarray:
-    """Uniform [0, 1) float32 from integer lattice coordinates (the lowbias32 hash of C. Wellons, 2018)."""
-    h = (np.asarray(ix).astype(np.uint32) * np.uint32(0x8DA6B343)) ^ (
-        np.asarray(iy).astype(np.uint32) * np.uint32(0xD8163841)
-    )
-    h ^= np.asarray(iz).astype(np.uint32) * np.uint32(0xCB1AB31F)
-    h ^= np.uint32(seed & 0xFFFFFFFF)
-    h ^= h >> np.uint32(16)
-    h *= np.uint32(0x7FEB352D)
-    h ^= h >> np.uint32(15)
-    h *= np.uint32(0x846CA68B)
-    h ^= h >> np.uint32(16)
-    return h.astype(np.float32) * np.float32(1.0 / 4294967296.0)
-
-
-def _value_noise_grid(shape: tuple[int, ...], spacing: int, seed: int) -> np.ndarray:
-    """Periodic value noise on a texel grid: hashed lattice values every ``spacing`` texels, smoothstep-interpolated."""
-    cells = tuple(n // spacing for n in shape)
-    grids = np.meshgrid(*[np.arange(c) for c in cells], indexing="ij")
-    coords = [g.ravel() for g in grids] + [np.zeros(grids[0].size, np.int64)] * (3 - len(cells))
-    out = _hash01(coords[0], coords[1], coords[2], seed).reshape(cells)
-    t = np.arange(spacing, dtype=np.float32) / spacing
-    w = t * t * (3.0 - 2.0 * t)
-    for axis in range(len(shape)):
-        a = np.moveaxis(out, axis, -1)
-        up = a[..., :, None] * (1.0 - w) + np.roll(a, -1, axis=-1)[..., :, None] * w
-        out = np.moveaxis(up.reshape(a.shape[:-1] + (shape[axis],)), -1, axis)
-    return out.astype(np.float32)
-
-
-def _bake(shape: tuple[int, ...], channels: tuple[tuple[int, ...], ...], seed: int) -> np.ndarray:
-    """Texture (*shape, C) float32: channel c is the fractal sum (amplitudes 1, 1/2, ...) of octaves of
-    the given spacings, stored at 8-bit levels (k / 255, as a texture map holds them): the kernels
-    read the same values as uint8 (:func:`_texture2_u8`, :func:`_texture3_zyx`)."""
-    out = np.empty(shape + (len(channels),), np.float32)
-    for c, spacings in enumerate(channels):
-        acc = np.zeros(shape, np.float32)
-        norm = 0.0
-        for k, spacing in enumerate(spacings):
-            acc += np.float32(0.5**k) * _value_noise_grid(shape, spacing, seed + 101 * c + 7 * k)
-            norm += 0.5**k
-        out[..., c] = acc / np.float32(norm)
-    return (np.round(out * np.float32(255.0)) / np.float32(255.0)).astype(np.float32)
-
-
 _T2 = 256  # 2-D texture side (texels)
 _T3 = 64  # 3-D texture side (texels)
 _T3_TILE = _T3 + 1  # atlas tile: one slice plus a wrapped border column and row
 _T3_COLS = 8  # atlas: 8 x 8 tiles of slices
 
 
-@functools.lru_cache(maxsize=None)
-def _texture2() -> np.ndarray:
-    # channels: 0 fbm (lattice 32, 16, 8, 4 texels), 1 fine (2, 1), 2 medium (8, 4), 3 coarse (64, 32, 16)
-    tex = _bake((_T2, _T2), ((32, 16, 8, 4), (2, 1), (8, 4), (64, 32, 16)), 0x2D)
-    tex.setflags(write=False)
-    return tex
+_texture2 = noise2  # the baked 2-D noise, indexed [row y, column x] (see uasim.forestgen.textures)
 
 
 @functools.lru_cache(maxsize=None)
@@ -291,14 +245,7 @@ def _texture2_u8() -> np.ndarray:
     return tex
 
 
-@functools.lru_cache(maxsize=None)
-def _texture3() -> np.ndarray:
-    """The baked 3-D noise texture (64, 64, 64, 4) float32, indexed [x, y, z]: the one source of the
-    numpy path's atlas and the kernels' uint8 copy."""
-    # channels: 0 coarse fbm (16, 8, 4 texels), 1 fine (2, 1), 2 and 3 medium (8, 4)
-    tex = _bake((_T3, _T3, _T3), ((16, 8, 4), (2, 1), (8, 4), (8, 4)), 0x3D)
-    tex.setflags(write=False)
-    return tex
+_texture3 = noise3  # the baked 3-D noise, indexed [x, y, z]: the numpy path's atlas and the kernels' copy
 
 
 @functools.lru_cache(maxsize=None)
@@ -433,11 +380,6 @@ def material_kinds(names) -> np.ndarray:
     return out
 
 
-def _smoothstep(e0: float, e1: float, x: np.ndarray) -> np.ndarray:
-    t = np.clip((x - np.float32(e0)) * np.float32(1.0 / (e1 - e0)), 0.0, 1.0)
-    return t * t * (3.0 - 2.0 * t)
-
-
 def textured_albedo(
     kind: np.ndarray,
     albedo: np.ndarray,
@@ -515,25 +457,17 @@ def _texture(groups: dict[int, slice], colour, p, instance_id, uv_of, crown_of) 
         # Streaks: 32 across the circumference (u x 256 texels, periodic like the u seam) and
         # elongated along the trunk; without UVs, anisotropic 3-D noise (fine across, coarse along z).
         if has_uv.all():
-            t = _tex2(uvm[:, 0] * np.float32(_T2), uvm[:, 1] * np.float32(48.0))
-            f = 0.55 * t[:, 2] + 0.45 * t[:, 0]
-            crack = t[:, 1]
+            t = _tex2(uvm[:, 0] * np.float32(_T2), uvm[:, 1] * np.float32(BARK_V_TEXELS))
         else:
-            f = np.empty(n_bark, np.float32)
-            crack = np.empty(n_bark, np.float32)
+            t = np.empty((n_bark, 4), np.float32)
             if has_uv.any():
                 sel = np.flatnonzero(has_uv)
-                t = _tex2(uvm[sel, 0] * np.float32(_T2), uvm[sel, 1] * np.float32(48.0))
-                f[sel] = 0.55 * t[:, 2] + 0.45 * t[:, 0]
-                crack[sel] = t[:, 1]
+                t[sel] = _tex2(uvm[sel, 0] * np.float32(_T2), uvm[sel, 1] * np.float32(BARK_V_TEXELS))
             sel = np.flatnonzero(~has_uv)
             at = sel + bark.start
-            t = _tex3(p[0].take(at) * np.float32(40.0), p[1].take(at) * np.float32(40.0),
-                      p[2].take(at) * np.float32(3.0))
-            f[sel] = 0.55 * t[:, 2] + 0.45 * t[:, 0]
-            crack[sel] = t[:, 1]
-        f = 0.35 + 1.3 * f
-        f *= np.where(crack < 0.3, np.float32(0.6), np.float32(1.0))
+            t[sel] = _tex3(p[0].take(at) * np.float32(40.0), p[1].take(at) * np.float32(40.0),
+                           p[2].take(at) * np.float32(3.0))
+        f = bark_factor(t[:, 0], t[:, 1], t[:, 2])
         colour[:, bark] *= f
 
     if foliage.stop > foliage.start:
@@ -560,19 +494,10 @@ def _texture(groups: dict[int, slice], colour, p, instance_id, uv_of, crown_of) 
 
     if ground.stop > ground.start:
         x, y = p[0, ground], p[1, ground]
-        k3, k28, o91 = np.float32(3.0), np.float32(28.0), np.float32(91.0)
-        coarse = _tex2(x * k3, y * k3)  # patches: ch 0 ~11 m, ch 2 ~3 m, ch 3 ~21 m
-        fine = _tex2(x * k28 + o91, y * k28 + o91)  # litter ~1.1 m (ch 0), twigs ~7 cm (ch 1), ~30 cm (ch 2)
-        patch = 0.45 * coarse[:, 0] + 0.3 * coarse[:, 3] + 0.25 * coarse[:, 2] + 0.12 * (fine[:, 0] - 0.5)
-        moss = _smoothstep(0.56, 0.64, patch)
-        dry = (1.0 - moss) * (0.5 * _smoothstep(0.6, 0.72, fine[:, 2] + 0.3 * (fine[:, 1] - 0.5)))  # pale dry leaves
-        f = (0.5 + 1.0 * fine[:, 0]) * (0.55 + 0.9 * fine[:, 1])
-        moss_tint, dry_tint = np.array([0.62, 1.05, 0.42], np.float32), np.array([1.6, 1.4, 1.1], np.float32)
-        for c, (km, kd) in enumerate(zip(moss_tint, dry_tint)):
-            base = colour[c, ground]
-            col = base + moss * (base * km - base)
-            col += dry * (base * kd - col)
-            np.multiply(col, f, out=base)
+        kc, kf, off = np.float32(GROUND_COARSE_PER_M), np.float32(GROUND_FINE_PER_M), np.float32(GROUND_FINE_OFFSET)
+        coarse = _tex2(x * kc, y * kc)  # patches: ch 0 ~11 m, ch 2 ~3 m, ch 3 ~21 m
+        fine = _tex2(x * kf + off, y * kf + off)  # litter ~1.2 m (ch 0), twigs ~7 cm (ch 1), ~30 cm (ch 2)
+        colour[:, ground] = ground_colour(colour[:, ground].T, *ground_terms(coarse, fine)).T
 
     np.clip(colour, 0.0, 1.0, out=colour)
 
@@ -1216,7 +1141,7 @@ def _k_shade(hit, d, t, origin, normal, prim, tab_material, class_id, instance_i
                         u = u0 + bu * (uv_table[tri_j, 1, 0] - u0) + bv * (uv_table[tri_j, 2, 0] - u0)
                         v2 = v0 + bu * (uv_table[tri_j, 1, 1] - v0) + bv * (uv_table[tri_j, 2, 1] - v0)
                     if np.isfinite(u) and np.isfinite(v2):
-                        t0, t1, t2, _ = _nb_tex2(tex2, u * np.float32(256.0), v2 * np.float32(48.0))
+                        t0, t1, t2, _ = _nb_tex2(tex2, u * np.float32(256.0), v2 * np.float32(48.0))  # BARK_V_TEXELS
                         f = np.float32(0.55) * t2 + np.float32(0.45) * t0
                         crack = t1
                     else:
@@ -1253,7 +1178,7 @@ def _k_shade(hit, d, t, origin, normal, prim, tab_material, class_id, instance_i
                     b = (b + tips * b * np.float32(-0.4)) * shade
                 elif kd == 3:
                     xc, yc = px * np.float32(3.0), py * np.float32(3.0)
-                    xf, yf = px * np.float32(28.0) + np.float32(91.0), py * np.float32(28.0) + np.float32(91.0)
+                    xf, yf = px * np.float32(27.0) + np.float32(91.0), py * np.float32(27.0) + np.float32(91.0)  # GROUND_FINE_*
                     c0, _, c2, c3 = _nb_tex2(tex2, xc, yc)
                     f0, f1, f2, _ = _nb_tex2(tex2, xf, yf)
                     patch = (np.float32(0.45) * c0 + np.float32(0.3) * c3 + np.float32(0.25) * c2

@@ -392,6 +392,7 @@ class FlightRun:
     scene_bounds_m: tuple[float, ...]
     sensor_range_m: float
     forest_usd: bytes | None = field(default=None, repr=False)
+    forest_textures: dict[str, bytes] = field(default_factory=dict, repr=False)  # its maps, by file name
     lidar_hit_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # scan time of each hit
     nav_log: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # IMU/GNSS measurements by sensor
     timings_s: dict[str, float] = field(default_factory=dict)  # wall clock, not part of the results
@@ -576,6 +577,10 @@ def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = 
         scene = load_scene(config.scene if config.scene is not None else generated)
         setup_s = time.perf_counter() - t0
         run = _fly(config, scene, forest_bytes, progress, phase)
+        if forest_bytes is not None:
+            from uasim.forestgen.usd import read_texture_files
+
+            run.forest_textures = read_texture_files(generated)
     run.timings_s["setup"] = setup_s
     return run
 
@@ -865,7 +870,10 @@ def write_flight_outputs(run: FlightRun, out_dir: str | Path, *, overwrite: bool
         plot_map(tmp / "map.png", run)
         plot_power(tmp / "power.png", run)
         if run.forest_usd is not None:
+            from uasim.forestgen.usd import write_texture_files
+
             (tmp / "forest.usdc").write_bytes(run.forest_usd)
+            write_texture_files(tmp / "forest.usdc", run.forest_textures)
         for name, log in run.nav_log.items():
             _write_nav_csv(tmp / f"{name}.csv", log)
     return out_dir

@@ -44,10 +44,15 @@ def test_same_seed_same_bytes_other_seed_other_forest(tmp_path, suffix):
     paths = []
     for i, seed in enumerate((7, 7, 8)):
         forest = generate_forest(ForestConfig(**SMALL, seed=seed))
-        paths.append(write_usd(forest, tmp_path / f"{i}{suffix}"))
+        (tmp_path / str(i)).mkdir()
+        paths.append(write_usd(forest, tmp_path / str(i) / f"forest{suffix}"))
     a, b, c = (p.read_bytes() for p in paths)
     assert a == b
     assert a != c
+    # The texture maps beside the file too, byte for byte.
+    maps = [sorted((p.parent / "forest_textures").iterdir()) for p in paths[:2]]
+    assert [m.name for m in maps[0]] == [m.name for m in maps[1]] and len(maps[0]) >= 7
+    assert all(x.read_bytes() == y.read_bytes() for x, y in zip(*maps))
     assert not np.array_equal(read_tree_table(paths[0]).x_m, read_tree_table(paths[2]).x_m)
 
 

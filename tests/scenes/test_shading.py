@@ -255,3 +255,27 @@ def test_bad_lighting_raises():
         shading.Lighting(sun_direction_w=(0.0, 0.0, 1.0), mode="neon")
     with pytest.raises(InputError, match=r"sun_direction_w must be a non-zero 3-vector"):
         shading.Lighting(sun_direction_w=(0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("kind", ["bark", "ground"])
+def test_the_baked_maps_hold_what_the_camera_shades(kind):
+    """The albedo PNG a USD file references for bark and ground is the camera's texture, per pixel."""
+    from uasim.forestgen.textures import GROUND_TILE_M, bake_maps
+
+    albedo = (0.25, 0.2, 0.15)
+    srgb = bake_maps(kind, albedo)["albedo"].astype(np.float64) / 255.0
+    baked = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4).reshape(-1, 3)
+    h, w = srgb.shape[:2]
+    s, t = np.meshgrid((np.arange(w) + 0.5) / w, 1.0 - (np.arange(h) + 0.5) / h)
+    uv = np.column_stack([s.ravel(), t.ravel()]).astype(np.float32)
+    n = len(uv)
+    point = np.zeros((n, 3), np.float32)
+    if kind == "ground":
+        point[:, :2] = uv * GROUND_TILE_M + np.float32(3 * GROUND_TILE_M)  # any whole number of repeats away
+    kinds = np.full(n, shading.KINDS.index(kind), np.int8)
+    ids = np.zeros(n, np.int64)
+    camera = shading.textured_albedo(kinds, np.tile(albedo, (n, 1)), uv, point, ids)
+    if kind == "bark":  # the camera's per-tree tint (bark: 0.4 of it) is not in the map
+        camera = camera / (1.0 + 0.4 * (shading.tree_tint(ids) - 1.0))
+    # 8-bit sRGB steps, and cv2.remap's 1/32-texel interpolation weights in the camera's lookups.
+    np.testing.assert_allclose(camera, baked, rtol=0.04, atol=2e-3)

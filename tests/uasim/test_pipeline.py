@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from uasim.forestgen.forest import ForestConfig
+from uasim.forestgen.usd import validate_stage
 from uasim.errors import InputError
 from uasim.pipeline import FlyConfig, run_flight, write_flight_outputs
 
@@ -44,8 +45,9 @@ def test_default_suite_completes_and_reports(default_run, tmp_path):
     assert 0 < s["map"]["fraction_detected"] <= 1
     out = write_flight_outputs(default_run, tmp_path / "run")
     files = sorted(p.name for p in out.iterdir())
-    assert files == ["forest.usdc", "lidar_map.ply", "map.png", "mems-imu.csv", "power.png", "summary.json",
-                     "trajectory.csv", "uasim-manifest.json"]
+    assert files == ["forest.usdc", "forest_textures", "lidar_map.ply", "map.png", "mems-imu.csv", "power.png",
+                     "summary.json", "trajectory.csv", "uasim-manifest.json"]
+    assert validate_stage(out / "forest.usdc") == []  # its texture maps came along
     imu = np.genfromtxt(out / "mems-imu.csv", delimiter=",", names=True)
     assert imu.dtype.names[:4] == ("t_s", "accel_b_mps2_x", "accel_b_mps2_y", "accel_b_mps2_z")
     # Level flight: the accelerometer reads about +g on the body z axis.
