@@ -42,7 +42,7 @@ def main(out_dir: Path) -> None:
                                         species=("conifer", "broadleaf"), seed=4)
         path = Path(tmp) / "forest.usdc"
         forestgen.write_usd(forestgen.generate_forest(config), path)
-        scene = scenes.load_scene(path)
+        scene = scenes.load_scene(path, near_detail="leaves")  # the variant Blender shows (selected)
         z_m = Z_M  # flat ground at z = 0
         config = CameraConfig(name="readme", width_px=WIDTH_PX, height_px=HEIGHT_PX, hfov_deg=HFOV_DEG,
                               sun_azimuth_deg=135.0, sun_elevation_deg=45.0)

@@ -613,14 +613,19 @@ def _palm_fronds(fronds: int, segments: int, across: int) -> tuple[np.ndarray, n
     return pts, uv
 
 
-def _palm(dims: _Dims, detail: str) -> tuple[trimesh.Trimesh, trimesh.Trimesh, bool]:
-    trunk_sides, extra, fronds, segments, across = _PALM_RES[detail]
+def palm_frond_points(dims: _Dims, fronds: int, segments: int, across: int):
+    """The palm's fronds fitted to ``dims``: points (F, S+1, A, 3), uv, and the trunk top height (m)."""
     pts, uv = _palm_fronds(fronds, segments, across)
     flat = _fit_extents(pts.reshape(-1, 3), dims)
     # The frond bases (the origin before fitting) sit on the trunk top.
     z0, z1 = pts[..., 2].min(), pts[..., 2].max()
     top = dims.crown_base_m + (0.0 - z0) * (dims.height_m - dims.crown_base_m) / (z1 - z0)
-    pts = flat.reshape(pts.shape)
+    return flat.reshape(pts.shape), uv, top
+
+
+def _palm(dims: _Dims, detail: str) -> tuple[trimesh.Trimesh, trimesh.Trimesh, bool]:
+    trunk_sides, extra, fronds, segments, across = _PALM_RES[detail]
+    pts, uv, top = palm_frond_points(dims, fronds, segments, across)
     crown = _to_trimesh([_grid_patch(pts[f], uv[f]) for f in range(fronds)])
 
     def profile(z: np.ndarray) -> np.ndarray:

@@ -22,12 +22,16 @@ from uasim.errors import InputError
 from uasim.fileio import atomic_path
 from uasim.progress import Phase, no_phase
 from uasim.forestgen.textures import LEAF_TRANSMITTANCE
+from uasim.forestgen.trees import PROTOTYPES_PER_SPECIES
 
 __all__ = ["USD_SUFFIXES", "open_stage", "read_texture_files", "read_tree_table", "scene_info", "texture_folder",
            "validate_stage", "write_texture_files", "write_usd"]
 
 USD_SUFFIXES = (".usda", ".usdc", ".usd")
 FOREST_PATH = "/World/Forest"
+# The prototypes' level-of-detail variants, finest first: leaf quads, leaf clusters, the crown shells
+# (``full``, what ray-casting loads near a query by default) and the coarse shells (``low``, far away).
+LOD_VARIANTS = ("leaves", "clusters", "full", "low")
 PROTOTYPES_PATH = "/World/Forest/Prototypes"
 
 # Ground look and 905 nm reflectance. Albedo: dry forest soil / litter, linear RGB. Reflectance: soil
@@ -243,6 +247,57 @@ def _lights(stage, textures: _Textures) -> None:
         sky.GetPrim().CreateAttribute(attr, Sdf.ValueTypeNames.Float, custom=True).Set(float(value))
 
 
+def prototype_choice(tree_id: np.ndarray) -> np.ndarray:
+    """Which of its species' PROTOTYPES_PER_SPECIES prototypes a tree is (N,) int64: a hash of its id,
+    so the forest's random streams (and so its trees) do not change with it."""
+    from uasim.forestgen.textures import hash01
+
+    ids = np.asarray(tree_id, np.int64)
+    u = hash01(ids & 0xFFFFFFFF, ids >> 32, np.int64(3), 0x7EE5)
+    return np.minimum((u * PROTOTYPES_PER_SPECIES).astype(np.int64), PROTOTYPES_PER_SPECIES - 1)
+
+
+def _prototype(stage, sp, k: int, bark, foliage) -> str:
+    """Prototype ``k`` of species ``sp``: an Xform with the ``lod`` variants (LOD_VARIANTS): ``leaves``
+    and ``clusters`` (trunk, Weber-Penn branches and leaf quads of this prototype's seed:
+    :func:`uasim.forestgen.trees.tree_model`), ``full`` and ``low`` (the species' trunk and crown
+    shell, the same for every k). ``leaves`` is selected."""
+    Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, Vt = _pxr()
+    from uasim.forestgen.trees import tree_model
+
+    ppath = f"{PROTOTYPES_PATH}/{sp.name}_{k}"
+    prim = UsdGeom.Xform.Define(stage, ppath).GetPrim()
+    Usd.ModelAPI(prim).SetKind("component")
+    _labels(prim, **{"class": "tree", "species": sp.name})
+    prim.CreateAttribute("uasim:species", Sdf.ValueTypeNames.String, custom=True).Set(sp.name)
+    full = sp.prototype("full")
+    for attr, value in (
+        ("uasim:refHeight", full.ref_height_m),
+        ("uasim:refCrownRadius", full.ref_crown_radius_m),
+        ("uasim:refTrunkRadius", full.ref_trunk_radius_m),
+        ("uasim:refCrownBase", full.ref_crown_base_m),
+    ):
+        prim.CreateAttribute(attr, Sdf.ValueTypeNames.Float, custom=True).Set(float(value))
+    vset = prim.GetVariantSets().AddVariantSet("lod")
+    for detail in LOD_VARIANTS[::-1]:  # author "leaves" last so it stays selected
+        vset.AddVariant(detail)
+        vset.SetVariantSelection(detail)
+        with vset.GetVariantEditContext():
+            if detail in ("full", "low"):
+                p = sp.prototype(detail)
+                _mesh(stage, f"{ppath}/Trunk", *_trimesh_arrays(p.trunk), bark)
+                _mesh(stage, f"{ppath}/Crown", *_trimesh_arrays(p.crown), foliage, double_sided=p.crown_double_sided)
+                continue
+            tree = tree_model(sp.name, k, detail)
+            _mesh(stage, f"{ppath}/Trunk", *_trimesh_arrays(tree.trunk), bark)
+            if len(tree.branches.faces):
+                _mesh(stage, f"{ppath}/Branches", *_trimesh_arrays(tree.branches), bark)
+            leaves = _mesh(stage, f"{ppath}/Leaves", *_trimesh_arrays(tree.leaves), foliage, double_sided=True)
+            leaves.GetPrim().CreateAttribute("uasim:leafAreaM2", Sdf.ValueTypeNames.Float, custom=True).Set(
+                float(tree.leaf_area_m2))
+    return ppath
+
+
 def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) -> Path:
     """Write ``forest`` (a :class:`uasim.forestgen.Forest`) to ``path`` (.usda text, .usdc or .usd binary).
 
@@ -299,29 +354,8 @@ def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) ->
                              textures.material_maps("bark", f"bark_{name}", sp.bark_color))
             foliage = _material(stage, f"Foliage_{name}", sp.foliage_color, 0.7, sp.foliage_lidar_reflectance,
                                 textures.material_maps("foliage", f"foliage_{name}", sp.foliage_color))
-            ppath = f"{PROTOTYPES_PATH}/{name}"
-            proto = UsdGeom.Xform.Define(stage, ppath)
-            prim = proto.GetPrim()
-            Usd.ModelAPI(prim).SetKind("component")
-            _labels(prim, **{"class": "tree", "species": name})
-            full = sp.prototype("full")
-            for attr, value in (
-                ("uasim:refHeight", full.ref_height_m),
-                ("uasim:refCrownRadius", full.ref_crown_radius_m),
-                ("uasim:refTrunkRadius", full.ref_trunk_radius_m),
-                ("uasim:refCrownBase", full.ref_crown_base_m),
-            ):
-                prim.CreateAttribute(attr, Sdf.ValueTypeNames.Float, custom=True).Set(float(value))
-            vset = prim.GetVariantSets().AddVariantSet("lod")
-            for detail in ("low", "full"):  # author "full" last so it stays selected
-                vset.AddVariant(detail)
-                vset.SetVariantSelection(detail)
-                with vset.GetVariantEditContext():
-                    p = sp.prototype(detail)
-                    _mesh(stage, f"{ppath}/Trunk", *_trimesh_arrays(p.trunk), bark)
-                    _mesh(stage, f"{ppath}/Crown", *_trimesh_arrays(p.crown), foliage,
-                          double_sided=p.crown_double_sided)
-            proto_paths.append(ppath)
+            for k in range(PROTOTYPES_PER_SPECIES):
+                proto_paths.append(_prototype(stage, sp, k, bark, foliage))
         instancer.CreatePrototypesRel().SetTargets([Sdf.Path(p) for p in proto_paths])
 
         phase(f"writing {path.name}")
@@ -329,6 +363,7 @@ def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) ->
         names = np.array(config.species)
         order = np.argsort(names)
         which = order[np.searchsorted(names[order], table.species)] if n else np.zeros(0, np.int64)
+        which = which * PROTOTYPES_PER_SPECIES + prototype_choice(table.id)
         positions = np.column_stack([table.x_m, table.y_m, table.base_z_m]).astype(np.float32)
         half = table.yaw_rad / 2.0
         quats = np.zeros((n, 4), np.float16)  # numpy order (i, j, k, real)
@@ -473,7 +508,8 @@ def _table_from_stage(stage):
     names, refs = [], []
     for p in protos:
         prim = stage.GetPrimAtPath(p)
-        names.append(p.name)
+        species_attr = prim.GetAttribute("uasim:species")
+        names.append(species_attr.Get() if species_attr and species_attr.HasValue() else p.name)
         refs.append(
             [float(prim.GetAttribute(a).Get() or 0.0) for a in
              ("uasim:refHeight", "uasim:refCrownRadius", "uasim:refTrunkRadius", "uasim:refCrownBase")]
@@ -529,7 +565,7 @@ def scene_info(path: str | os.PathLike) -> dict[str, Any]:
     """Summary of a USD scene: tree count per species, triangle count, bounds, density, generator.
 
     Works on any USD stage; the forest entries are empty for stages without a forestgen instancer.
-    Triangles count every mesh once, plus each tree's full-detail prototype once per instance.
+    Triangles count every mesh once, plus each tree's prototype (in its selected ``lod`` variant) once per instance.
     """
     from pxr import Usd, UsdGeom
 
@@ -550,7 +586,12 @@ def scene_info(path: str | os.PathLike) -> dict[str, Any]:
             static_tris += tris
     table = _table_from_stage(stage)
     species = table.species_counts() if table is not None else {}
-    tree_tris = sum(proto_tris.get(name, 0) * count for name, count in species.items())
+    tree_tris = 0
+    if instancer is not None:
+        idx = _array(instancer.GetProtoIndicesAttr(), np.int64, (-1,))
+        counts = np.bincount(idx, minlength=len(instancer.GetPrototypesRel().GetTargets())) if len(idx) else []
+        tree_tris = sum(proto_tris.get(p.name, 0) * int(c)
+                        for p, c in zip(instancer.GetPrototypesRel().GetTargets(), counts))
     bounds = None
     world = stage.GetDefaultPrim()
     if world and world.HasAttribute("uasim:boundsXY"):

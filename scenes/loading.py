@@ -48,7 +48,7 @@ from uasim.scenes.files import (
 )
 from uasim.scenes.materials import Material, default_material
 from uasim.scenes.raycast import InstancedMeshes, PackedMeshes, Scene
-from uasim.config import check_positive
+from uasim.config import check_choice, check_positive
 from uasim.errors import InputError
 
 __all__ = ["MESH_SUFFIXES", "REFLECTANCE_ATTRIBUTES", "USD_SUFFIXES", "load_scene"]
@@ -64,22 +64,30 @@ _SEGMENTS = 128
 _SPHERE_SUBDIVISIONS = 5
 
 
+NEAR_DETAILS = ("full", "clusters", "leaves")
+
+
 def load_scene(
-    path: str | os.PathLike, *, time_code=None, lod_distance_m: float = 80.0, tile_size_m: float = 64.0
+    path: str | os.PathLike, *, time_code=None, lod_distance_m: float = 80.0, tile_size_m: float = 64.0,
+    near_detail: str = "full",
 ) -> Scene:
     """Load ``path`` (USD, OBJ, PLY, GLB/glTF) into a Scene.
 
     ``time_code``: the USD time at which transforms and points are read (default: the stage's start
     time when it has one, else the default time). ``lod_distance_m``: instanced geometry (trees)
     farther than this from a query uses the low-detail prototype. ``tile_size_m``: side of the square
-    tiles instances are bucketed into. Raises InputError for a missing, unreadable or empty file.
+    tiles instances are bucketed into. ``near_detail``: the ``lod`` variant of a prototype used within
+    ``lod_distance_m`` (``low`` beyond): ``full`` (forestgen's crown shells: the flight default, fast),
+    ``clusters`` or ``leaves`` (branches and leaf quads; prototypes without that variant use ``full``).
+    Raises InputError for a missing, unreadable or empty file.
     """
+    check_choice("near_detail", near_detail, NEAR_DETAILS)
     lod_distance_m = check_positive("lod_distance_m", lod_distance_m, allow_zero=True)
     tile_size_m = check_positive("tile_size_m", tile_size_m)
     path = check_scene_path(path)
     kwargs = {"lod_distance_m": lod_distance_m, "tile_size_m": tile_size_m}
     if path.suffix.lower() in USD_SUFFIXES:
-        return _load_usd(path, time_code, kwargs)
+        return _load_usd(path, time_code, kwargs, near_detail)
     return _load_trimesh(path, kwargs)
 
 
@@ -122,7 +130,7 @@ def _fan(counts: np.ndarray, indices: np.ndarray, flip: bool) -> tuple[np.ndarra
 # USD
 
 
-def _load_usd(path: Path, time_code, kwargs) -> Scene:
+def _load_usd(path: Path, time_code, kwargs, near_detail: str = "full") -> Scene:
     from pxr import Usd, UsdGeom
 
     from uasim.forestgen.usd import open_stage
@@ -140,7 +148,7 @@ def _load_usd(path: Path, time_code, kwargs) -> Scene:
     fix[3, 3] = 1.0
     if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y:
         fix = Z_FROM_Y @ fix
-    reader = _UsdReader(stage, time, fix)
+    reader = _UsdReader(stage, time, fix, near_detail)
     reader.read_stage()
     if not reader.static_parts and not any(len(layer.ids) for layer in reader.layers):
         raise InputError(f"scene {str(path)!r} has no geometry")
@@ -181,9 +189,10 @@ def _matrix(gf_matrix) -> np.ndarray:
 class _UsdReader:
     """One pass over a stage: static triangles, instancers, labels and materials."""
 
-    def __init__(self, stage, time, fix: np.ndarray):
+    def __init__(self, stage, time, fix: np.ndarray, near_detail: str = "full"):
         from pxr import UsdGeom
 
+        self.near_detail = near_detail
         self.stage = stage
         self.time = time
         self.fix = fix
@@ -462,12 +471,13 @@ class _UsdReader:
             return full, full, cls, is_tree
         session = self.stage.GetSessionLayer()
         out = {}
+        near = self.near_detail if self.near_detail in names else "full"
         try:
-            for detail in ("full", "low"):
-                if detail in names:
+            for detail, variant in (("full", near), ("low", "low")):
+                if variant in names:
                     with Usd.EditContext(self.stage, session):
                         vset = self.stage.GetPrimAtPath(target).GetVariantSets().GetVariantSet("lod")
-                        vset.SetVariantSelection(detail)
+                        vset.SetVariantSelection(variant)
                     self.xcache.Clear()
                 self._class_cache.clear()  # recomposition makes new prims under the root
                 out[detail] = self._read_subtree(self.stage.GetPrimAtPath(target))

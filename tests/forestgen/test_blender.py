@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from uasim.forestgen.forest import ForestConfig, generate_forest
@@ -43,8 +44,10 @@ def test_blender_imports_every_tree(tmp_path, suffix):
     report = json.loads(out.strip().splitlines()[-1])
     assert report["result"] == ["FINISHED"]
     assert {"Terrain", "Forest", "Sun"} <= set(report["objects"])
-    # Every tree arrives as an instance of its prototype's two meshes (trunk and crown).
-    assert report["mesh_instances"] == 2 * len(forest.table)
+    # Every tree arrives as an instance of its prototype's meshes in the selected variant (leaves):
+    # trunk, branches and leaves; a palm has no branches.
+    palms = int(np.sum(forest.table.species == "palm"))
+    assert report["mesh_instances"] == 3 * len(forest.table) - palms
 
 
 @needs_blender

@@ -1,5 +1,6 @@
 """Forest generation and the USD contract: round trip, determinism, metadata, validators."""
 
+import itertools
 import re
 
 import numpy as np
@@ -7,6 +8,7 @@ import pytest
 from pxr import Usd, UsdGeom, UsdSemantics, UsdShade
 
 from uasim.forestgen.forest import ForestConfig, generate_forest
+from uasim.forestgen.trees import PROTOTYPES_PER_SPECIES
 from uasim.forestgen.usd import read_tree_table, scene_info, validate_stage, write_usd
 from uasim.errors import InputError
 
@@ -71,21 +73,26 @@ def test_stage_layout_metadata_and_semantics(tmp_path, mixed_forest):
     instancers = [p for p in stage.Traverse() if p.IsA(UsdGeom.PointInstancer)]
     assert len(instancers) == 1
     n_prims = len(list(stage.Traverse()))
-    assert n_prims < 60 < len(mixed_forest.table)
+    assert n_prims < 120 < len(mixed_forest.table)
     inst = UsdGeom.PointInstancer(instancers[0])
     assert len(inst.GetPositionsAttr().Get()) == len(mixed_forest.table)
-    assert len(inst.GetPrototypesRel().GetTargets()) == 3
+    assert len(inst.GetPrototypesRel().GetTargets()) == 3 * PROTOTYPES_PER_SPECIES
+    # Every prototype of a species is used, chosen per tree id.
+    assert len(set(inst.GetProtoIndicesAttr().Get())) == 3 * PROTOTYPES_PER_SPECIES
     # Semantics on terrain and prototypes.
     terrain = stage.GetPrimAtPath("/World/Terrain")
     assert list(UsdSemantics.LabelsAPI(terrain, "class").GetLabelsAttr().Get()) == ["ground"]
-    for name in ("palm", "conifer", "broadleaf"):
-        proto = stage.GetPrimAtPath(f"/World/Forest/Prototypes/{name}")
+    for name, k in itertools.product(("palm", "conifer", "broadleaf"), range(PROTOTYPES_PER_SPECIES)):
+        proto = stage.GetPrimAtPath(f"/World/Forest/Prototypes/{name}_{k}")
+        assert proto.GetAttribute("uasim:species").Get() == name
         assert list(UsdSemantics.LabelsAPI(proto, "class").GetLabelsAttr().Get()) == ["tree"]
         assert list(UsdSemantics.LabelsAPI(proto, "species").GetLabelsAttr().Get()) == [name]
         vset = proto.GetVariantSets().GetVariantSet("lod")
-        assert vset.GetVariantNames() == ["full", "low"] and vset.GetVariantSelection() == "full"
-        for part, look in (("Trunk", "Bark"), ("Crown", "Foliage")):
-            mesh = stage.GetPrimAtPath(f"/World/Forest/Prototypes/{name}/{part}")
+        assert sorted(vset.GetVariantNames()) == ["clusters", "full", "leaves", "low"]
+        assert vset.GetVariantSelection() == "leaves"
+        parts = (("Trunk", "Bark"), ("Leaves", "Foliage")) + ((("Branches", "Bark"),) if name != "palm" else ())
+        for part, look in parts:
+            mesh = stage.GetPrimAtPath(f"/World/Forest/Prototypes/{name}_{k}/{part}")
             mat, _ = UsdShade.MaterialBindingAPI(mesh).ComputeBoundMaterial()
             assert mat.GetPath() == f"/World/Looks/{look}_{name}"
             shader = UsdShade.Shader(stage.GetPrimAtPath(f"{mat.GetPath()}/PreviewSurface"))
@@ -95,18 +102,16 @@ def test_stage_layout_metadata_and_semantics(tmp_path, mixed_forest):
     assert stage.GetPrimAtPath("/World/Sky").GetTypeName() == "DomeLight"
 
 
-def test_low_detail_variant_has_fewer_triangles(tmp_path, mixed_forest):
+def test_each_coarser_variant_has_fewer_triangles(tmp_path, mixed_forest):
     path = write_usd(mixed_forest, tmp_path / "f.usdc")
     stage = Usd.Stage.Open(str(path))
-    proto = stage.GetPrimAtPath("/World/Forest/Prototypes/conifer")
-    counts = {}
-    for detail in ("full", "low"):
-        proto.GetVariantSets().GetVariantSet("lod").SetVariantSelection(detail)
-        counts[detail] = sum(
-            len(UsdGeom.Mesh(stage.GetPrimAtPath(f"{proto.GetPath()}/{p}")).GetFaceVertexCountsAttr().Get())
-            for p in ("Trunk", "Crown")
-        )
-    assert counts["low"] * 3 < counts["full"]
+    for name in ("conifer", "broadleaf"):
+        proto = stage.GetPrimAtPath(f"/World/Forest/Prototypes/{name}_0")
+        counts = {}
+        for detail in ("leaves", "clusters", "full", "low"):
+            proto.GetVariantSets().GetVariantSet("lod").SetVariantSelection(detail)
+            counts[detail] = sum(len(UsdGeom.Mesh(p).GetFaceVertexCountsAttr().Get()) for p in proto.GetChildren())
+        assert counts["leaves"] > 2 * counts["clusters"] > 2 * counts["full"] > 6 * counts["low"], counts
 
 
 @pytest.mark.parametrize("suffix", [".usda", ".usdc", ".usd"])
