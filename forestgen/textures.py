@@ -139,16 +139,19 @@ def noise3() -> np.ndarray:
 def bilinear2(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear samples (N, 4) float32 of :func:`noise2` at texel coordinates x, y (N,), periodic;
     integer coordinates are texel centres (the convention of ``cv2.remap``)."""
-    tex = noise2()
+    flat = noise2().reshape(T2 * T2, 4)
     x = np.asarray(x, np.float64)
     y = np.asarray(y, np.float64)
     x0, y0 = np.floor(x), np.floor(y)
     fx, fy = (x - x0).astype(np.float32)[:, None], (y - y0).astype(np.float32)[:, None]
-    ix, iy = x0.astype(np.int64) % T2, y0.astype(np.int64) % T2
-    jx, jy = (ix + 1) % T2, (iy + 1) % T2
-    top = tex[iy, ix] * (1 - fx) + tex[iy, jx] * fx
-    bottom = tex[jy, ix] * (1 - fx) + tex[jy, jx] * fx
-    return (top * (1 - fy) + bottom * fy).astype(np.float32)
+    ix, iy = x0.astype(np.int64) & (T2 - 1), y0.astype(np.int64) & (T2 - 1)  # T2 is a power of two
+    jx, jy = (ix + 1) & (T2 - 1), (iy + 1) & (T2 - 1)
+    top = np.take(flat, iy * T2 + ix, axis=0)
+    top += (np.take(flat, iy * T2 + jx, axis=0) - top) * fx
+    bottom = np.take(flat, jy * T2 + ix, axis=0)
+    bottom += (np.take(flat, jy * T2 + jx, axis=0) - bottom) * fx
+    top += (bottom - top) * fy
+    return top
 
 
 # ---- patterns (shared with uasim.scenes.shading) ---------------------------------------------------
@@ -284,5 +287,5 @@ def png_bytes(image: np.ndarray) -> bytes:
     h, w = img.shape[:2]
     rows = np.concatenate([np.zeros((h, 1), np.uint8), img.reshape(h, w * channels)], axis=1)  # filter 0
     header = struct.pack(">IIBBBBB", w, h, 8, colour_type, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(rows.tobytes(), 6))
+    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(rows.tobytes(), 1))
             + _chunk(b"IEND", b""))
