@@ -17,6 +17,7 @@ from uasim.progress import Phase, no_phase
 __all__ = ["DENSITY_RANGE_PER_M2", "Forest", "ForestConfig", "TreeTable", "forest_config_from_file", "generate_forest"]
 
 _PROCESSES = ("cells", "poisson", "thomas", "matern-hardcore")
+_UNDERSTORY_FIELDS = {"shrub": "shrub_density_per_m2", "log": "log_density_per_m2", "rock": "rock_density_per_m2"}
 # Densities a forest may have, trees/m^2: from a tree per 10 ha to a tree per square metre.
 DENSITY_RANGE_PER_M2 = (1e-5, 1.0)
 # Memory of generating a forest and writing it, for ForestConfig.check_memory, bytes per tree. Measured
@@ -42,6 +43,8 @@ class ForestConfig:
     clearing_radius_m: radius of a tree-free disc around the origin (a launch site); 0 for none.
     terrain_relief_m: peak-to-peak ground relief (0 = flat); terrain_feature_m: hill size;
     terrain_resolution_m: ground mesh vertex spacing.
+    shrub_density_per_m2, log_density_per_m2, rock_density_per_m2: understory and deadwood, objects/m^2
+        (Poisson, :mod:`uasim.forestgen.understory`), 0 to 0.5; 0 (none, the paper's setup) by default.
     """
 
     size_m: tuple[float, float] = (1000.0, 1000.0)
@@ -58,6 +61,9 @@ class ForestConfig:
     terrain_relief_m: float = 0.0
     terrain_feature_m: float = 200.0
     terrain_resolution_m: float = 10.0
+    shrub_density_per_m2: float = 0.0
+    log_density_per_m2: float = 0.0
+    rock_density_per_m2: float = 0.0
 
     def __post_init__(self) -> None:
         from uasim.forestgen.species import get_species
@@ -82,6 +88,8 @@ class ForestConfig:
             check_positive(name, getattr(self, name))
         check_positive("clearing_radius_m", self.clearing_radius_m, allow_zero=True)
         check_range("terrain_relief_m", self.terrain_relief_m, 0.0, 1000.0)
+        for name in _UNDERSTORY_FIELDS.values():
+            check_range(name, getattr(self, name), 0.0, 0.5)
         if self.density_map is not None and not Path(self.density_map).is_file():
             raise InputError(f"density_map image {self.density_map!r} does not exist")
 
@@ -99,7 +107,11 @@ class ForestConfig:
     def check_memory(self) -> float:
         """Bytes generating and writing this forest needs (an estimate); InputError if more than available."""
         what = f"a forest of {self.size_m[0]:g} m x {self.size_m[1]:g} m at {self.density_per_m2:g} trees/m^2"
-        return check_fits(what, self.expected_trees, "trees", _FOREST_BYTES_PER_TREE, "lower size_m or density_per_m2")
+        understory = sum(self.understory_densities_per_m2.values()) * self.size_m[0] * self.size_m[1]
+        if understory == 0:
+            return check_fits(what, self.expected_trees, "trees", _FOREST_BYTES_PER_TREE, "lower size_m or density_per_m2")
+        return check_fits(what, self.expected_trees + understory, "trees and understory objects",
+                          _FOREST_BYTES_PER_TREE, "lower size_m, density_per_m2 or the understory densities")
 
     def process_params(self) -> dict[str, Any]:
         """The parameters of the chosen point process, by the names forestgen.points takes."""
@@ -110,12 +122,19 @@ class ForestConfig:
             "matern-hardcore": {"min_distance_m": self.min_distance_m},
         }[self.process]
 
+    @property
+    def understory_densities_per_m2(self) -> dict[str, float]:
+        """Understory kind (``uasim.forestgen.understory.KINDS``) -> density, objects/m^2."""
+        return {kind: float(getattr(self, name)) for kind, name in _UNDERSTORY_FIELDS.items()}
+
     def to_dict(self) -> dict[str, Any]:
-        """Plain data for the USD customLayerData and JSON (None fields left out)."""
+        """Plain data for the USD customLayerData and JSON (None fields left out, and understory
+        densities of 0: a forest without understory has the parameters, and the flight case ids,
+        it had before the understory existed)."""
         out = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if value is None:
+            if value is None or (f.name in _UNDERSTORY_FIELDS.values() and value == 0.0):
                 continue
             out[f.name] = list(value) if isinstance(value, tuple) else value
         return out
@@ -169,6 +188,7 @@ class Forest:
     terrain: Any  # forestgen.terrain.Terrain
     scale_xy: np.ndarray = field(repr=False)  # (N,) prototype scale factors
     scale_z: np.ndarray = field(repr=False)
+    understory: Any = None  # forestgen.understory.Understory (empty without understory densities)
 
 
 def generate_forest(config: ForestConfig, *, phase: Phase | None = None) -> Forest:
@@ -183,8 +203,9 @@ def generate_forest(config: ForestConfig, *, phase: Phase | None = None) -> Fore
     from uasim.forestgen.terrain import make_terrain
 
     config.check_memory()
-    rng_pos, rng_thin, rng_species, rng_size, rng_yaw, rng_terrain = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(6)
+    # Spawned children depend on their index only: the seventh (understory) leaves the six before it.
+    rng_pos, rng_thin, rng_species, rng_size, rng_yaw, rng_terrain, rng_understory = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(7)
     )
     phase = phase or no_phase
     bounds = config.bounds_m
@@ -232,4 +253,7 @@ def generate_forest(config: ForestConfig, *, phase: Phase | None = None) -> Fore
         crown_base_m=crown_base,
         yaw_rad=yaw,
     )
-    return Forest(config=config, table=table, terrain=terrain, scale_xy=s_xy, scale_z=s_z)
+    from uasim.forestgen.understory import place_understory
+
+    understory = place_understory(rng_understory, bounds, config.understory_densities_per_m2, terrain)
+    return Forest(config=config, table=table, terrain=terrain, scale_xy=s_xy, scale_z=s_z, understory=understory)

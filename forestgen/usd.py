@@ -298,6 +298,67 @@ def _prototype(stage, sp, k: int, bark, foliage) -> str:
     return ppath
 
 
+UNDERSTORY_PATH = "/World/Understory"
+_UNDERSTORY_LOOKS = {  # material name -> (linear RGB albedo, roughness, 905 nm reflectance, texture kind)
+    # Estimates: a yellow-green bush leaf, grey-brown decaying wood, grey granite-like rock; the 905 nm
+    # values follow the foliage, bark and soil values above (no spectra checked).
+    "Foliage_shrub": ((0.06, 0.12, 0.05), 0.7, 0.5, "foliage"),
+    "Bark_shrub": ((0.16, 0.12, 0.09), 0.9, 0.35, "bark"),
+    "Bark_deadwood": ((0.22, 0.18, 0.14), 0.9, 0.38, "bark"),
+    "Rock": ((0.28, 0.27, 0.25), 0.8, 0.3, None),
+}
+_UNDERSTORY_PARTS = {"Stems": "Bark_shrub", "Leaves": "Foliage_shrub", "Log": "Bark_deadwood", "Rock": "Rock"}
+
+
+def _index_of(names, values: np.ndarray) -> np.ndarray:
+    """Position (N,) int64 of each of ``values`` in the sequence ``names`` (every value one of them)."""
+    names = np.asarray(names)
+    if len(values) == 0:
+        return np.zeros(0, np.int64)
+    order = np.argsort(names)
+    return order[np.searchsorted(names[order], values)].astype(np.int64)
+
+
+def _understory(stage, understory, textures: _Textures) -> None:
+    """/World/Understory: a PointInstancer of the placed shrubs, logs and rocks, one prototype per kind
+    (labelled with its class: shrub, deadwood, rock), scaled uniformly and turned by yaw."""
+    Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, Vt = _pxr()
+    from uasim.forestgen.understory import CLASSES, KINDS, understory_meshes
+
+    kinds = [k for k in KINDS if np.any(understory.kind == k)]
+    looks = {}
+    for name, (albedo, rough, refl, kind) in _UNDERSTORY_LOOKS.items():
+        maps = textures.material_maps(kind, name.lower(), albedo) if kind else None
+        looks[name] = _material(stage, name, albedo, rough, refl, maps)
+    instancer = UsdGeom.PointInstancer.Define(stage, UNDERSTORY_PATH)
+    UsdGeom.Scope.Define(stage, f"{UNDERSTORY_PATH}/Prototypes")
+    paths = []
+    for kind in kinds:
+        ppath = f"{UNDERSTORY_PATH}/Prototypes/{kind}"
+        prim = UsdGeom.Xform.Define(stage, ppath).GetPrim()
+        Usd.ModelAPI(prim).SetKind("component")
+        _labels(prim, **{"class": CLASSES[kind]})
+        for part, mesh in understory_meshes(kind).items():
+            _mesh(stage, f"{ppath}/{part}", *_trimesh_arrays(mesh), looks[_UNDERSTORY_PARTS[part]],
+                  double_sided=part == "Leaves")
+        paths.append(ppath)
+    instancer.CreatePrototypesRel().SetTargets([Sdf.Path(p) for p in paths])
+    which = _index_of(kinds, understory.kind)
+    n = understory.count
+    half = understory.yaw_rad / 2.0
+    quats = np.zeros((n, 4), np.float16)
+    quats[:, 2], quats[:, 3] = np.sin(half), np.cos(half)
+    positions = np.column_stack([understory.x_m, understory.y_m, understory.base_z_m]).astype(np.float32)
+    instancer.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(positions))
+    instancer.CreateOrientationsAttr(Vt.QuathArray.FromNumpy(quats))
+    instancer.CreateScalesAttr(Vt.Vec3fArray.FromNumpy(np.repeat(understory.scale[:, None], 3, 1).astype(np.float32)))
+    instancer.CreateProtoIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(which, np.int32)))
+    instancer.CreateIdsAttr(Vt.Int64Array.FromNumpy(understory.id))
+    lo = positions.min(axis=0) - [6.0, 6.0, 1.0]
+    hi = positions.max(axis=0) + [6.0, 6.0, 3.0]
+    instancer.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
+
+
 def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) -> Path:
     """Write ``forest`` (a :class:`uasim.forestgen.Forest`) to ``path`` (.usda text, .usdc or .usd binary).
 
@@ -357,12 +418,12 @@ def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) ->
             for k in range(PROTOTYPES_PER_SPECIES):
                 proto_paths.append(_prototype(stage, sp, k, bark, foliage))
         instancer.CreatePrototypesRel().SetTargets([Sdf.Path(p) for p in proto_paths])
+        if forest.understory is not None and forest.understory.count:
+            _understory(stage, forest.understory, textures)
 
         phase(f"writing {path.name}")
         n = len(table)
-        names = np.array(config.species)
-        order = np.argsort(names)
-        which = order[np.searchsorted(names[order], table.species)] if n else np.zeros(0, np.int64)
+        which = _index_of(config.species, table.species)
         which = which * PROTOTYPES_PER_SPECIES + prototype_choice(table.id)
         positions = np.column_stack([table.x_m, table.y_m, table.base_z_m]).astype(np.float32)
         half = table.yaw_rad / 2.0
