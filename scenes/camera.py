@@ -43,6 +43,7 @@ __all__ = [
 
 CAMERA_TYPES = ("camera", "depth_camera")
 SHADING_MODES = ("full", "flat")
+RENDERERS = ("uasim", "cycles")
 
 #: Rotation from the OpenCV optical frame (x right, y down, z forward) to the FLU sensor frame.
 SENSOR_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -103,6 +104,10 @@ class CameraConfig:
     shading_mode: ``"full"`` (textures, sun, shadows, sky, haze) or ``"flat"`` (plain material albedo,
         no lighting: the "before" image).
     sun_disk: draw the sun's disk in the sky.
+    renderer: ``"uasim"`` (this module's shading) or ``"cycles"`` (the RGB from Blender's Cycles through
+        :mod:`uasim.scenes.cycles`, needs Blender's module; depth, normals and labels stay uasim's, from
+        the scene's leafy ``lod`` variant so they line up); cycles_samples: samples per pixel (1..4096);
+        cycles_denoise: Blender's denoiser.
     """
 
     type: Literal["camera", "depth_camera"] = "camera"
@@ -139,10 +144,17 @@ class CameraConfig:
     exposure_ev: float = 0.0
     shading_mode: Literal["full", "flat"] = "full"
     sun_disk: bool = True
+    renderer: Literal["uasim", "cycles"] = "uasim"
+    cycles_samples: int = 16
+    cycles_denoise: bool = False
 
     def __post_init__(self) -> None:
         set_ = functools.partial(object.__setattr__, self)
         check_choice("type", self.type, CAMERA_TYPES)
+        check_choice("renderer", self.renderer, RENDERERS)
+        samples = self.cycles_samples
+        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or not 1 <= samples <= 4096:
+            raise InputError(f"cycles_samples must be an integer in 1..4096, got {samples!r}")
         check_choice("shading_mode", self.shading_mode, SHADING_MODES)
         check_sensor_name(self.name)
         for field in ("width_px", "height_px"):
@@ -201,7 +213,7 @@ class CameraConfig:
         set_("day_of_year", int(doy))
         set_("haze_visibility_m", check_positive("haze_visibility_m", self.haze_visibility_m, allow_zero=True))
         set_("exposure_ev", check_range("exposure_ev", self.exposure_ev, -20.0, 20.0))
-        for field in ("sun_disk", "label_previews"):
+        for field in ("sun_disk", "label_previews", "cycles_denoise"):
             if not isinstance(getattr(self, field), bool):
                 raise InputError(f"{field} must be true or false, got {getattr(self, field)!r}")
         if self.has_distortion:

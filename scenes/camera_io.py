@@ -35,6 +35,7 @@ the frame number + 1 (ids start at 1, as pycocotools' evaluation expects).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Callable
@@ -257,6 +258,7 @@ def write_camera_frames(
     out_dir: str | os.PathLike,
     rng: np.random.Generator,
     progress: Callable[[int], object] | None = None,
+    scene_path: str | os.PathLike | None = None,
 ) -> int:
     """Render ``config`` at each vehicle pose ``poses`` (T, 4, 4) world_from_body and write the frames.
 
@@ -264,6 +266,8 @@ def write_camera_frames(
     ``out_dir`` is the sensor's folder (created if missing; the CLI passes a temporary folder that it
     moves into place). ``rng`` draws the depth noise, frame after frame. ``progress(1)`` is called
     after each frame. Returns the number of frames written. See the module docstring for the files.
+    With ``config.renderer == "cycles"`` the RGB images come from Cycles rendering ``scene_path`` (the
+    file ``scene`` was loaded from) at the same poses (:func:`uasim.scenes.cycles.render_cycles`).
     """
     import cv2
 
@@ -288,8 +292,19 @@ def write_camera_frames(
         for sp in sorted({str(s) for s in np.asarray(table.species)}):
             categories[sp] = len(categories) + 1
 
+    cycles = config.type == "camera" and config.renderer == "cycles"
+    if cycles:
+        from uasim.scenes.cycles import blender_python, render_cycles
+
+        blender_python()  # no Blender: one clear error before any frame
+        if scene_path is None:
+            raise InputError(f"camera {config.name!r} renders with cycles: it needs the scene's file (scene_path)")
     for i, (pose, t_s) in enumerate(zip(poses, times)):
         frame: Frame = render_frame(scene, config, pose, rng)
+        if cycles:
+            rgb = render_cycles(scene_path, config, pose, samples=config.cycles_samples,
+                                denoise=config.cycles_denoise, seed=i).rgb
+            frame = dataclasses.replace(frame, rgb=rgb)
         stem = f"{i:06d}"
         counts = np.round(frame.depth_z_m.astype(np.float64) / config.depth_png_scale_m)
         counts[(counts > _MAX_U16) | ~frame.valid] = 0

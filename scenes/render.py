@@ -228,7 +228,15 @@ def render(
 
     phase = phase or no_phase
     phase("loading the scene")
-    scene = load_scene(scene_path)
+    cycles = [c for c in configs if c.type == "camera" and getattr(c, "renderer", "uasim") == "cycles"]
+    if cycles:
+        from uasim.scenes.cycles import blender_python
+
+        blender_python()  # no Blender: one clear error before any work
+        # Labels aligned with Cycles' pixels: the leafy variant Blender shows, over the whole view.
+        scene = load_scene(scene_path, near_detail="leaves", lod_distance_m=max(c.range_max_m for c in cycles))
+    else:
+        scene = load_scene(scene_path)
     # A sensor far from the scene sees nothing: refuse such poses as flightsim refuses such waypoints.
     check_inside_bounds(poses[:, :3, 3], scene.bounds_m,
                         (lambda i: "pose") if len(poses) == 1 else (lambda i: f"pose at t = {times_s[i]:g} s"))
@@ -259,6 +267,7 @@ def render(
             else:
                 from uasim.scenes.camera_io import write_camera_frames
 
-                write_camera_frames(scene, cfg, poses, times_s, tmp / cfg.name, np.random.default_rng(child), frame_done)
+                write_camera_frames(scene, cfg, poses, times_s, tmp / cfg.name, np.random.default_rng(child), frame_done,
+                                    scene_path=scene_path)
                 written[cfg.name] = [out_dir / cfg.name]
     return written
