@@ -40,8 +40,9 @@ sequence of acceptance discs in any heading. An exhaustive search over the fligh
 primitives answers all three: deterministic, it proves infeasibility at its resolution, and the
 target index is part of its state. It is tested here against closed-form cases (a wall, a gap
 narrower than the clearance, a gap wider than the turn diameter, an open field whose path length is
-the straight line, a target behind the start within the Dubins bound). A cross-check against OMPL's
-Dubins RRT* on the same worlds is left for later.
+the straight line, a target behind the start within the Dubins bound), and against OMPL on the same
+worlds and forests (:mod:`uasim.flightsim.ompl_reference`: a witness chain from OMPL's Dubins RRT, checked
+against the exact clearance, where ours must not say ``false``; ``benchmarks/bench_feasibility.py``).
 World frame ENU, metres.
 """
 
@@ -125,6 +126,21 @@ class FeasibilityResult:
                 "clearance_required_m": num(self.clearance_required_m)}
 
 
+def check_question(clearance, mission, airspeed_mps: float, max_bank_rad: float,
+                   collision_radius_m: float) -> tuple[float, float, float]:
+    """Check the inputs of a feasibility question (a world, a mission, the aircraft's airspeed in m/s,
+    bank limit in rad and collision radius in m); return the airspeed, the collision radius and the
+    turn radius v^2 / (g tan phi_max) in metres."""
+    if not isinstance(clearance, ClearanceQuery):
+        raise InputError(f"clearance must implement ClearanceQuery (clearance_m), got {type(clearance).__name__}")
+    if not isinstance(mission, Mission):
+        raise InputError(f"mission must be a Mission, got {type(mission).__name__}")
+    v = check_positive("airspeed_mps", airspeed_mps)
+    phi = check_range("max_bank_rad", max_bank_rad, 0.0, math.pi / 2, lo_open=True, hi_open=True)
+    r_col = check_positive("collision_radius_m", collision_radius_m)
+    return v, r_col, v * v / (G0_MPS2 * math.tan(phi))
+
+
 def check_feasibility(
     clearance: ClearanceQuery,
     mission: Mission,
@@ -135,17 +151,10 @@ def check_feasibility(
     config: FeasibilityConfig = FeasibilityConfig(),
 ) -> FeasibilityResult:
     """Whether ``mission`` can be flown through the world of ``clearance`` (module doc)."""
-    if not isinstance(clearance, ClearanceQuery):
-        raise InputError(f"clearance must implement ClearanceQuery (clearance_m), got {type(clearance).__name__}")
-    if not isinstance(mission, Mission):
-        raise InputError(f"mission must be a Mission, got {type(mission).__name__}")
     if not isinstance(config, FeasibilityConfig):
         raise InputError(f"config must be a FeasibilityConfig, got {type(config).__name__}")
-    v = check_positive("airspeed_mps", airspeed_mps)
-    phi = check_range("max_bank_rad", max_bank_rad, 0.0, math.pi / 2, lo_open=True, hi_open=True)
-    r_col = check_positive("collision_radius_m", collision_radius_m)
+    v, r_col, turn_r = check_question(clearance, mission, airspeed_mps, max_bank_rad, collision_radius_m)
     t0 = time.perf_counter()
-    turn_r = v * v / (G0_MPS2 * math.tan(phi))
     need = r_col + config.margin_m
     route = mission.route_m()
     origin = np.asarray(mission.origin_m, dtype=float)

@@ -41,6 +41,7 @@ __all__ = [
     "default_fly_forest",
     "default_fly_mission",
     "derive_seed",
+    "feasibility_inputs",
     "resolve_sensor",
     "run_flight",
     "run_record",
@@ -612,20 +613,30 @@ def _feasibility_key(config: FlyConfig, mission, kwargs) -> str | None:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def feasibility_inputs(config: FlyConfig):
+    """The mission and the keyword arguments with which a flight of ``config`` asks the feasibility
+    reference (:func:`uasim.flightsim.feasibility.check_feasibility`): the mission's airspeed, the bank
+    limit, the collision radius, and a margin of the avoidance margin plus half a map cell's diagonal.
+    The OMPL cross-check (:mod:`uasim.flightsim.ompl_reference`) is asked with the same."""
+    from uasim.flightsim.feasibility import FeasibilityConfig
+    from uasim.flightsim.simulate import check_mission_airspeed
+
+    aircraft, mission, sim_cfg = config.aircraft_config, config.mission_config, config.sim_config
+    return mission, dict(
+        airspeed_mps=check_mission_airspeed(aircraft, mission, config.total_mass_kg, sim_cfg.site_altitude_m),
+        max_bank_rad=aircraft.max_bank_rad, collision_radius_m=sim_cfg.collision_radius_for(aircraft),
+        config=FeasibilityConfig(margin_m=sim_cfg.avoidance.margin_m + sim_cfg.map_resolution_m * math.sqrt(0.5)),
+    )
+
+
 def _feasibility(config: FlyConfig, scene):
     """The feasibility reference's answer for this flight's forest, mission and aircraft (cached, see
     :data:`_FEASIBILITY_CACHE`). It keeps the clearance the planner keeps from its map: the collision
     radius, the avoidance margin, and half a map cell's diagonal (an occupied cell's centre may lie
     that far from its surface)."""
-    from uasim.flightsim.feasibility import FeasibilityConfig, check_feasibility
-    from uasim.flightsim.simulate import check_mission_airspeed
+    from uasim.flightsim.feasibility import check_feasibility
 
-    aircraft, mission, sim_cfg = config.aircraft_config, config.mission_config, config.sim_config
-    kwargs = dict(
-        airspeed_mps=check_mission_airspeed(aircraft, mission, config.total_mass_kg, sim_cfg.site_altitude_m),
-        max_bank_rad=aircraft.max_bank_rad, collision_radius_m=sim_cfg.collision_radius_for(aircraft),
-        config=FeasibilityConfig(margin_m=sim_cfg.avoidance.margin_m + sim_cfg.map_resolution_m * math.sqrt(0.5)),
-    )
+    mission, kwargs = feasibility_inputs(config)
     key = _feasibility_key(config, mission, kwargs)
     reference = _FEASIBILITY_CACHE.get(key) if key is not None else None
     if reference is None:
