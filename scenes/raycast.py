@@ -1002,20 +1002,22 @@ def is_rotation(rotation: np.ndarray) -> bool:
     r = np.asarray(rotation, np.float64)
     if r.shape[-2:] != (3, 3) or r.ndim not in (2, 3):
         return False
-    return all(_is_rotation_kernel(m) for m in np.ascontiguousarray(r).reshape(-1, 3, 3))
+    return _all_rotations_kernel(np.ascontiguousarray(r).reshape(-1, 3, 3))
 
 
 @numba.njit(cache=NUMBA_CACHE, nogil=True)
-def _is_rotation_kernel(r):  # pragma: no cover - compiled
-    """max |r^T r - I| <= 1e-9 (False for NaN)."""
-    worst = 0.0
-    for i in range(3):
-        for j in range(3):
-            dot = r[0, i] * r[0, j] + r[1, i] * r[1, j] + r[2, i] * r[2, j]
-            err = abs(dot - (1.0 if i == j else 0.0))
-            if not err <= worst:
-                worst = err
-    return worst <= 1e-9
+def _all_rotations_kernel(stack):  # pragma: no cover - compiled
+    """max |r^T r - I| <= 1e-9 for every r of the (T, 3, 3) stack (False for NaN), in one call: a
+    trajectory scan holds one matrix per firing block, thousands per scan."""
+    for k in range(stack.shape[0]):
+        r = stack[k]
+        for i in range(3):
+            for j in range(3):
+                dot = r[0, i] * r[0, j] + r[1, i] * r[1, j] + r[2, i] * r[2, j]
+                err = abs(dot - (1.0 if i == j else 0.0))
+                if not err <= 1e-9:
+                    return False
+    return True
 
 
 def rotate_rows(v: np.ndarray, rotation: np.ndarray) -> np.ndarray:

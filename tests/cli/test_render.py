@@ -109,6 +109,29 @@ def test_trajectory_writes_one_scan_per_frame_taken_while_moving(room_obj, tmp_p
         np.testing.assert_allclose((az + 360.0) % 360.0, np.arange(360.0), atol=1e-4)
 
 
+def test_pose_track_equals_scipy_slerp_and_linear_positions():
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rng = np.random.default_rng(4)
+    times = np.cumsum(rng.uniform(0.05, 1.0, 9))
+    rot = Rotation.random(9, random_state=5)
+    poses = np.tile(np.eye(4), (9, 1, 1))
+    poses[:, :3, :3] = rot.as_matrix()
+    poses[:, :3, 3] = rng.normal(0.0, 50.0, (9, 3))
+    poses[4, :3, :3] = poses[3, :3, :3]  # a held attitude: the zero rotation between two samples
+    track = PoseTrack(times, poses)
+    t = np.concatenate([rng.uniform(times[0] - 1.0, times[-1] + 1.0, 5000), times])
+    got = track(t)
+    clipped = np.clip(t, times[0], times[-1])
+    want = Slerp(times, Rotation.from_matrix(poses[:, :3, :3]))(clipped).as_matrix()
+    np.testing.assert_allclose(got[:, :3, :3], want, atol=1e-12)
+    for c in range(3):
+        np.testing.assert_allclose(got[:, c, 3], np.interp(clipped, times, poses[:, c, 3]), atol=1e-9)
+    np.testing.assert_allclose(track(times[2]), poses[2], atol=1e-12)
+    assert track(t[:5000].reshape(50, 100, 1)).shape == (50, 100, 1, 4, 4)
+    np.testing.assert_array_equal(PoseTrack(times[:1], poses[:1])(t[:3]), np.repeat(poses[:1], 3, axis=0))
+
+
 def test_cli_trajectory_with_progress(run_cli, room_obj, tmp_path):
     pytest.importorskip("uasim.flightsim.trajectory")
     csv = tmp_path / "trajectory.csv"

@@ -436,3 +436,18 @@ def test_checked_lengths_are_checked_once_and_cast_like_an_array():
         CheckedLengths([1.0, -1.0])
     with pytest.raises(InputError, match=r"range_max_m holds 3 ranges for 2 rays"):
         scene.cast(origins[:2], down[:2], range_max_m=checked)
+
+
+def test_is_rotation_checks_every_matrix_of_a_stack():
+    from uasim.frames import world_from_body
+    from uasim.scenes.raycast import is_rotation
+
+    stack = np.stack([world_from_body(0.0, 0.0, 0.0, psi, 0.1 * psi, -0.05 * psi)[:3, :3]
+                      for psi in np.linspace(-3.0, 3.0, 500)])
+    assert is_rotation(stack) and is_rotation(stack[7])
+    for bad in (2.0 * np.eye(3), np.diag([1.0, 1.0, -1.0]) @ np.array([[0, 1, 0], [1, 0, 0], [0, 0, 1.0]]) * 1.01,
+                np.full((3, 3), np.nan)):
+        broken = stack.copy()
+        broken[321] = bad
+        assert not is_rotation(broken) and not is_rotation(bad)
+    assert not is_rotation(np.eye(4)) and not is_rotation(np.zeros((2, 2, 3, 3)))
