@@ -244,3 +244,30 @@ def test_report_and_replay_commands(reference, tmp_path, run_cli):
     assert r.code == 2 and "run_id must be an integer with 0 <= run_id < 16, got 99" in r.err
     r = run_cli("sweep", "report", tmp_path)
     assert r.code == 2 and "holds no sweep" in r.err
+
+
+_WARM_UP_PROBE = """
+import json, sys, threading
+from uasim.sweep.engine import ClusterSession
+
+start = threading.Thread.start
+
+def probe(self):
+    if self.name == "uasim-warm-up":
+        names = ("pxr.Usd", "pxr.UsdGeom", "pxr.UsdUtils", "open3d", "distributed", "scipy.spatial")
+        print(json.dumps({name: name in sys.modules for name in names}))
+        raise SystemExit(0)
+    return start(self)
+
+threading.Thread.start = probe
+ClusterSession(1, None, 0, warm=object()).client()
+"""
+
+
+def test_the_warm_up_thread_starts_after_every_compiled_library_is_loaded():
+    """USD's libraries take the GIL while they load: the warm-up thread opening them while the main
+    thread opens distributed's deadlocked a sweep for good. They are loaded before the thread starts."""
+    out = subprocess.run([sys.executable, "-c", _WARM_UP_PROBE], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    loaded = json.loads(out.stdout.strip().splitlines()[-1])
+    assert all(loaded.values()), loaded

@@ -388,6 +388,25 @@ def warm_config(base: Mapping[str, Any], point: Mapping[str, Any], configs):
     return out
 
 
+def _load_flight_libraries() -> None:
+    """Import the compiled libraries a flight loads: USD, Open3D, numba's kernels, scipy's k-d trees.
+
+    Called in the main thread before the warm-up flight starts in another while the cluster starts.
+    CPython holds its GIL while it opens an extension module's shared library, and USD's libraries
+    take the GIL in their static initialisers: one thread opening USD while the other opens any
+    extension (distributed's imports do) deadlocks the two, for good. With every library loaded here
+    first, the warm-up thread opens none.
+    """
+    import scipy.spatial  # noqa: F401
+    from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, UsdUtils, Vt  # noqa: F401
+
+    import uasim.flightsim.simulate  # noqa: F401
+    import uasim.pipeline  # noqa: F401
+    import uasim.scenes.camera  # noqa: F401
+    import uasim.scenes.lidar  # noqa: F401
+    import uasim.scenes.loading  # noqa: F401
+
+
 def _warm(config) -> float:
     """Fly ``config`` once and return the seconds it took: imports, numba's cached kernels (compiled
     first if the cache is cold) and Open3D's first scene, so the first planned run does not pay them."""
@@ -515,6 +534,9 @@ class ClusterSession:
         t0 = time.perf_counter()
         warming = None
         if self.warm is not None:
+            import distributed  # noqa: F401 - its libraries too, before the thread starts (see below)
+
+            _load_flight_libraries()
             warming = threading.Thread(target=_warm, args=(self.warm,), name="uasim-warm-up", daemon=True)
             warming.start()
         settings = dask.config.set(_dask_config(self.max_retries))
