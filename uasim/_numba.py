@@ -84,10 +84,12 @@ NUMBA_CACHE, NUMBA_CACHE_DIR = choose_cache_dir()
 if NUMBA_CACHE_DIR is not None:
     os.environ["NUMBA_CACHE_DIR"] = NUMBA_CACHE_DIR  # read by numba when it is imported, just below
 
-import numba  # noqa: E402
+# In the environment, not only in numba.config: numba reloads its config from the environment before
+# each compile whenever a NUMBA_ variable has changed since it last looked, which put the layer back to
+# "default" (and the TBB probe's warning on stderr) in processes that compiled after such a change.
+os.environ.setdefault("NUMBA_THREADING_LAYER", "omp")
 
-if "NUMBA_THREADING_LAYER" not in os.environ:
-    numba.config.THREADING_LAYER = "omp"
+import numba  # noqa: E402
 
 __all__ = ["NUMBA_CACHE", "NUMBA_CACHE_DIR", "numba", "watch_compiles"]
 

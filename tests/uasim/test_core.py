@@ -184,3 +184,16 @@ def test_check_fits_gives_estimate_limit_and_hint(monkeypatch):
                                          r"this machine has available; raise horizontal_resolution_deg$"):
         memory.check_fits("lidar 'v': a scan", 3.6e9, "rays", 8.0, "raise horizontal_resolution_deg")
     assert [memory.format_bytes(b) for b in (512, 1536, 27 * 2**30, 5 * 2**40)] == ["512 bytes", "1.5 KiB", "27 GiB", "5 TiB"]
+
+
+def test_numba_keeps_the_openmp_layer_when_it_reloads_its_config(monkeypatch):
+    """numba rereads its config from the environment before a compile once a NUMBA_ variable changed;
+    the layer must stay OpenMP (else it probes an old TBB and warns on stderr)."""
+    from uasim._numba import numba
+
+    assert numba.config.THREADING_LAYER == "omp"
+    monkeypatch.setenv("NUMBA_DEBUG_CACHE", "0")
+    numba.core.config.reload_config()
+    assert numba.config.THREADING_LAYER == "omp"
+    monkeypatch.undo()
+    numba.core.config.reload_config()
