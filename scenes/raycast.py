@@ -1182,6 +1182,7 @@ class Scene:
         self._reflectance_lut = np.array([m.reflectance for m in self.materials] + [0.0], np.float32)
         self._albedo_lut = np.array([m.albedo for m in self.materials] + [(0.0, 0.0, 0.0)], np.float32)
         self._static = _Geometry.from_packed(static, self.raw_offset_m) if static.triangle_count else None
+        self._static_packed = static
         self._cache: OrderedDict[tuple[int, int, str], _Geometry] = OrderedDict()
         self._cache_triangles = 0
         self._active: _Active | None = None
@@ -1679,6 +1680,29 @@ class Scene:
         if len(points_w) == 0:
             return np.zeros(0)
         return self._distance(points_w, upto)
+
+    def instance_plan_bounds(self, instance_id: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The plan-view box ((2,) lo, (2,) hi, world metres) that holds every triangle labelled
+        ``instance_id``, or None where the scene has none. For a placed instance: its base plus the
+        farthest corner of its prototype's transformed bounding box; for static meshes: their vertices.
+        So a point outside the box is not on that instance (what a collision report asks of many
+        LIDAR returns before labelling the few that may lie on the struck obstacle)."""
+        instance_id = int(instance_id)
+        lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+        st = self._static_packed
+        if st.triangle_count:
+            faces = st.faces[st.instance == instance_id]
+            if len(faces):
+                xy = st.vertices[np.unique(faces), :2]
+                lo, hi = np.minimum(lo, xy.min(axis=0)), np.maximum(hi, xy.max(axis=0))
+        for tiling in self._layers:
+            layer = tiling.layer
+            index = np.flatnonzero(layer.ids == instance_id)
+            if len(index):
+                base = layer.base_positions_w(index)[:, :2]
+                reach = _instance_reach(layer, index)[:, None]
+                lo, hi = np.minimum(lo, (base - reach).min(axis=0)), np.maximum(hi, (base + reach).max(axis=0))
+        return (lo, hi) if np.all(lo <= hi) else None
 
     def nearest_surface(self, points_w) -> NearestSurface:
         """The nearest surface point of each query point, with its labels (world ENU, metres).

@@ -523,11 +523,15 @@ def _collision_report(scene, result, obstacle_band_m: float, near_m: float) -> d
         near = in_band & (np.hypot(hits[:, 0] - point[0], hits[:, 1] - point[1]) <= near_m)
         if near.any():
             near_at = float(times[near].min())
-        if cls >= 0:
-            labels = scene.nearest_surface(hits)
-            on = ((labels.instance_id == inst) & (labels.class_id == cls) & (labels.distance_m <= _ON_SURFACE_M)
-                  & in_band)
-            count = int(on.sum())
+        box = scene.instance_plan_bounds(inst) if cls >= 0 else None
+        if box is not None:
+            # Only returns within the struck instance's plan-view box (plus the on-surface tolerance)
+            # can lie on it: label those, not every return of the flight.
+            lo, hi = box[0] - _ON_SURFACE_M, box[1] + _ON_SURFACE_M
+            rows = np.flatnonzero(in_band & np.all((hits[:, :2] >= lo) & (hits[:, :2] <= hi), axis=1))
+            labels = scene.nearest_surface(hits[rows])
+            on = rows[(labels.instance_id == inst) & (labels.class_id == cls) & (labels.distance_m <= _ON_SURFACE_M)]
+            count = int(on.size)
             if count:
                 seen_at = float(times[on].min())
     near_cell = near_m + result.grid.resolution_m * math.sqrt(0.5)

@@ -337,3 +337,26 @@ def test_prepare_limits_and_bad_input(forest):
         scene.prepare(_route(), np.inf)
     with pytest.raises(InputError, match=r"points_w must have shape \(N, 3\)"):
         scene.prepare([[0.0, 1.0]], 5.0)
+
+
+def test_instance_plan_bounds_hold_every_surface_of_the_instance(forest):
+    """Trunks of radius 0.3 m at known bases, and a ground square (a static mesh)."""
+    path, xy, ids = forest
+    forest = load_scene(path)
+    for k in (0, 77, 143):
+        lo, hi = forest.instance_plan_bounds(int(ids[k]))
+        # Contains the trunk's circle; no larger than the prototype's box corners (radius * sqrt 2).
+        assert np.all(lo <= xy[k] - TRUNK_RADIUS_M + 1e-6) and np.all(hi >= xy[k] + TRUNK_RADIUS_M - 1e-6)
+        assert np.all(lo >= xy[k] - TRUNK_RADIUS_M * np.sqrt(2) - 1e-6)
+        assert np.all(hi <= xy[k] + TRUNK_RADIUS_M * np.sqrt(2) + 1e-6)
+    # Every surface point a ray finds lies in the box of the instance it is labelled with.
+    rng = np.random.default_rng(3)
+    origins = np.column_stack([rng.uniform(-30.0, 30.0, (4000, 2)), rng.uniform(0.5, 9.0, 4000)])
+    d = rng.normal(size=(4000, 3))
+    hits = forest.cast(origins, d / np.linalg.norm(d, axis=1, keepdims=True), range_max_m=80.0)
+    assert hits.hit.sum() > 1500 and len(np.unique(hits.instance_id[hits.hit])) > 100
+    for inst in np.unique(hits.instance_id[hits.hit]):
+        box = forest.instance_plan_bounds(int(inst))
+        p = hits.point_w[hits.hit & (hits.instance_id == inst), :2]
+        assert box is not None and np.all(p >= box[0] - 1e-4) and np.all(p <= box[1] + 1e-4)
+    assert forest.instance_plan_bounds(999_999) is None
