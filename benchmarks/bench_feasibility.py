@@ -15,7 +15,8 @@ radius and margin. Rows:
   the forests both solved (ours is a resolution-optimal search, RRT is not optimal: expect <= 1);
 - ``feasibility_s`` and ``feasibility_ompl_s``: the median wall time per forest of each.
 
-Run alone for more forests: ``python benchmarks/bench_feasibility.py --forests 100 [--json OUT]``.
+Run alone for more forests, or denser ones: ``python benchmarks/bench_feasibility.py --forests 100
+[--density 0.004] [--json OUT]``.
 """
 
 from __future__ import annotations
@@ -30,8 +31,9 @@ from pathlib import Path
 FORESTS = 10
 
 
-def compare(forests: int, *, first_seed: int = 0, progress=None) -> list[dict]:
-    """One row per forest: seed, our answer, OMPL's, lengths and times."""
+def compare(forests: int, *, first_seed: int = 0, density_per_m2: float | None = None, progress=None) -> list[dict]:
+    """One row per forest: seed, our answer, OMPL's, lengths and times (the default forest, or the
+    default at ``density_per_m2``)."""
     from uasim.flightsim.ompl_reference import ompl_witness
     from uasim.forestgen.forest import generate_forest
     from uasim.forestgen.usd import write_usd
@@ -42,7 +44,7 @@ def compare(forests: int, *, first_seed: int = 0, progress=None) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="uasim-bench-feas-") as tmp:
         for seed in range(first_seed, first_seed + forests):
-            config = FlyConfig(seed=seed)
+            config = FlyConfig(seed=seed, forest=None if density_per_m2 is None else {"density_per_m2": density_per_m2})
             path = Path(tmp) / f"forest-{seed}.usdc"
             write_usd(generate_forest(config.forest_config), path)
             scene = load_scene(path)
@@ -51,7 +53,7 @@ def compare(forests: int, *, first_seed: int = 0, progress=None) -> list[dict]:
             ours = check_feasibility(scene, mission, **kwargs)
             feas = kwargs.pop("config")
             other = ompl_witness(scene, mission, margin_m=feas.margin_m, pad_m=feas.pad_m, seed=seed, **kwargs)
-            rows.append({"seed": seed, "ours": ours.feasible, "ompl": other.found, "ours_length_m": ours.path_length_m,
+            rows.append({"seed": seed, "density_per_m2": density_per_m2, "ours": ours.feasible, "ompl": other.found, "ours_length_m": ours.path_length_m,
                          "ompl_length_m": other.path_length_m, "ours_s": ours.wall_s, "ompl_s": other.wall_s,
                          "ompl_legs_solved": other.legs_solved, "legs": other.legs, "ompl_checks": other.checks})
             if progress is not None:
@@ -68,6 +70,8 @@ def summarise(rows: list[dict]) -> list[dict]:
     counts = {f"{a}/{'witness' if b else 'none'}": sum(r["ours"] == a and r["ompl"] == b for r in rows)
               for a in ("true", "false", "unknown") for b in (True, False)}
     note = f"default mission, forests of run seeds {rows[0]['seed']}..{rows[-1]['seed']}" if rows else ""
+    if rows and rows[0].get("density_per_m2") is not None:
+        note += f" at {rows[0]['density_per_m2']:g} trees/m^2"
     return [
         {"name": "feasibility_vs_ompl_contradictions", "value": contradictions, "unit": "forests", "target": "0",
          "note": f"OMPL witness found where ours said false, of {n}; {note}", "counts": counts},
@@ -92,9 +96,10 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--forests", type=int, default=FORESTS)
     parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--density", type=float, help="trees per m^2 [default: the default forest's 0.001]")
     parser.add_argument("--json", type=Path, help="also write every forest's row here")
     args = parser.parse_args(argv)
-    rows = compare(args.forests, first_seed=args.first_seed,
+    rows = compare(args.forests, first_seed=args.first_seed, density_per_m2=args.density,
                    progress=lambda r: print(json.dumps(r), file=sys.stderr, flush=True))
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
