@@ -399,26 +399,6 @@ class FlightRun:
     reference_path_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # the feasibility path
 
 
-def _trees_near_hits(tree_index, hits_xy: np.ndarray, radius_m: float, k: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """Every (hit, tree) pair with the tree's axis within ``radius_m`` of the hit: (hit rows, tree rows).
-
-    The k nearest trees of every hit in one vectorised query; the few hits with k trees that close (a
-    dense stand) are asked again for all of theirs, so no pair is missed.
-    """
-    k = min(k, tree_index.n)
-    dist, idx = tree_index.query(hits_xy, k=k, distance_upper_bound=radius_m)
-    dist, idx = dist.reshape(len(hits_xy), k), idx.reshape(len(hits_xy), k)
-    full = np.isfinite(dist[:, -1]) if k < tree_index.n else np.zeros(len(hits_xy), bool)
-    near = np.isfinite(dist) & ~full[:, None]
-    hit_rows, cols = np.nonzero(near)
-    pairs_hit, pairs_tree = [hit_rows], [idx[hit_rows, cols]]
-    for h in np.flatnonzero(full):
-        trees = np.asarray(tree_index.query_ball_point(hits_xy[h], r=radius_m), np.int64)
-        pairs_hit.append(np.full(len(trees), h, np.int64))
-        pairs_tree.append(trees)
-    return np.concatenate(pairs_hit).astype(np.int64), np.concatenate(pairs_tree).astype(np.int64)
-
-
 def _map_statistics(table, trajectory: dict[str, np.ndarray], hits_w: np.ndarray, range_m: float) -> dict[str, Any]:
     """Fraction of the trees within sensor range of the flown path that the LIDAR hit at least once,
     and the mean number of hits on each detected tree (the map's information content).
@@ -443,14 +423,10 @@ def _map_statistics(table, trajectory: dict[str, np.ndarray], hits_w: np.ndarray
     hits_on_tree = np.zeros(len(table), np.int64)
     if len(hits_w):
         reach = np.maximum(table.crown_radius_m, table.trunk_radius_m + 0.25)
-        hit_rep, tree_ids = _trees_near_hits(cKDTree(xy), hits_w[:, :2], float(reach.max()))
-        if len(tree_ids):
-            d = np.hypot(*(hits_w[hit_rep, :2] - xy[tree_ids]).T)
-            ok = (d <= reach[tree_ids]) & (hits_w[hit_rep, 2] >= table.base_z_m[tree_ids] - 0.5) & (
-                hits_w[hit_rep, 2] <= table.base_z_m[tree_ids] + table.height_m[tree_ids] + 0.5
-            )
-            detected[tree_ids[ok]] = True
-            hits_on_tree = np.bincount(tree_ids[ok], minlength=len(table))
+        from uasim.treehits import hits_on_trees
+
+        hits_on_tree = hits_on_trees(hits_w, xy, reach, table.base_z_m - 0.5, table.base_z_m + table.height_m + 0.5)
+        detected = hits_on_tree > 0
     n_in = int(in_range.sum())
     seen = detected & in_range
     n_det = int(seen.sum())

@@ -149,17 +149,22 @@ def test_fly_bad_input_with_progress_bar_is_still_one_line(run_cli, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_trees_near_hits_finds_every_pair_in_sparse_and_dense_stands():
-    from scipy.spatial import cKDTree
-
-    from uasim.pipeline import _trees_near_hits
+def test_hits_on_trees_counts_every_pair_in_sparse_and_dense_stands():
+    """Against the brute-force count of every (hit, tree) pair, with per-tree radii and height bands."""
+    from uasim.treehits import hits_on_trees
 
     rng = np.random.default_rng(5)
     sparse = rng.uniform(-300.0, 300.0, (400, 2))
-    dense = rng.uniform(-10.0, 10.0, (60, 2))  # more than k = 8 trees within reach of most hits here
+    dense = rng.uniform(-10.0, 10.0, (60, 2))  # dozens of trees within reach of most hits here
     trees = np.vstack([sparse, dense])
-    hits = np.vstack([rng.uniform(-300.0, 300.0, (3000, 2)), rng.uniform(-12.0, 12.0, (300, 2))])
-    index = cKDTree(trees)
-    got = set(zip(*(a.tolist() for a in _trees_near_hits(index, hits, 12.0))))
-    want = {(i, j) for i, near in enumerate(index.query_ball_point(hits, r=12.0)) for j in near}
-    assert got == want and len(want) > 3000
+    reach = rng.uniform(0.5, 12.0, len(trees))
+    z_lo, z_hi = rng.uniform(-1.0, 2.0, len(trees)), rng.uniform(5.0, 30.0, len(trees))
+    hits = np.vstack([np.column_stack([rng.uniform(-300.0, 300.0, (3000, 2)), rng.uniform(-2.0, 35.0, 3000)]),
+                      np.column_stack([rng.uniform(-12.0, 12.0, (300, 2)), rng.uniform(-2.0, 35.0, 300)])])
+    d = np.hypot(hits[:, None, 0] - trees[None, :, 0], hits[:, None, 1] - trees[None, :, 1])
+    on = (d <= reach) & (hits[:, None, 2] >= z_lo) & (hits[:, None, 2] <= z_hi)
+    got = hits_on_trees(hits, trees, reach, z_lo, z_hi)
+    np.testing.assert_array_equal(got, on.sum(axis=0))
+    assert got.sum() > 1000 and (got[400:] > 0).sum() > 50
+    assert hits_on_trees(hits[:0], trees, reach, z_lo, z_hi).tolist() == [0] * len(trees)
+    assert hits_on_trees(hits, trees[:0], reach[:0], z_lo[:0], z_hi[:0]).shape == (0,)
