@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import sys
 from collections.abc import Callable, Iterator
 
 import click
@@ -17,7 +18,6 @@ def sweep() -> None:
 def _resumable(saved: Callable[[], str]) -> Iterator[None]:
     """Ctrl-C or SIGTERM inside: one line saying what ``saved()`` kept and how to resume, exit 130."""
     import signal
-    import sys
 
     from uasim.cli.main import _interruption
 

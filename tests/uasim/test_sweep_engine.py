@@ -82,17 +82,17 @@ def test_two_workers_give_the_same_results_as_one(reference, tmp_path):
     pd.testing.assert_frame_equal(sweep_helpers.stable(two.results), sweep_helpers.stable(reference.results))
 
 
-def _sweep_in_own_group(sweep_file: Path, out: Path, parts: int) -> subprocess.Popen:
+def _sweep_in_own_group(sweep_file: Path, out: Path, parts: int, *, quiet: bool = True) -> subprocess.Popen:
     """`uasim sweep run` as a process-group leader on 1 worker, returned once ``parts`` parts exist."""
     cmd = [sys.executable, "-c", "from uasim.cli.main import main; main()", "sweep", "run", str(sweep_file), "-o", str(out),
-           "--workers", "1", "--quiet"]
+           "--workers", "1"] + (["--quiet"] if quiet else [])
     return sweep_helpers.start_in_own_group(cmd, out, parts)
 
 
 def test_sigkill_of_the_process_group_then_the_same_command_resumes(reference, tmp_path):
     sweep_file = _write_sweep_file(tmp_path / "engine-test.toml")
     out = tmp_path / "killed"
-    proc = _sweep_in_own_group(sweep_file, out, parts=3)
+    proc = _sweep_in_own_group(sweep_file, out, parts=3, quiet=False)  # with the progress bar
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(30)
     parts = list((out / "results").glob("part-*.parquet"))
