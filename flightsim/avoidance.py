@@ -145,6 +145,19 @@ class ArcAvoidance:
     def _samples(self, v_mps: float) -> np.ndarray:
         return self._time_terms(v_mps)[0]
 
+    def predicted_path_m(self, x_m: float, y_m: float, psi_rad: float, v_mps: float, bank_rad: float,
+                         target_xy_m=None, *, spacing_m: float = 2.0) -> np.ndarray:
+        """(K, 2) the path (m, world) the arc fan predicts for ``bank_rad`` from (x, y, psi): the arc held
+        for ``arc_s``, then straight for ``straight_s``; samples every ``spacing_m`` of path, the start first."""
+        from uasim.flightsim.planner import primitive_path
+
+        cfg = self.config
+        n = max(2, int(math.ceil(v_mps * cfg.horizon_s / spacing_m)))
+        t = np.linspace(0.0, cfg.horizon_s, n + 1)
+        xa, ya, pa = primitive_path(x_m, y_m, psi_rad, v_mps, bank_rad, np.minimum(t, cfg.arc_s))
+        straight = v_mps * np.maximum(t - cfg.arc_s, 0.0)
+        return np.column_stack([xa + straight * np.cos(pa), ya + straight * np.sin(pa)])
+
     def _time_terms(self, v_mps: float) -> tuple[np.ndarray, ...]:
         """Sample times (K,) s and the bank-independent terms of :func:`predict_arcs` for them, per speed:
         ``(times, t_arc, v t_arc, v t_straight)`` (s, s, m, m)."""

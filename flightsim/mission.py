@@ -30,12 +30,16 @@ from pathlib import Path
 import numpy as np
 
 from uasim.flightsim.aircraft import check_airspeed_mps
-from uasim.config import check_finite, check_inside_bounds, check_positive, from_mapping, load_toml
+from uasim.config import check_finite, check_inside_bounds, check_positive, check_range, from_mapping, load_toml
 from uasim.errors import InputError
 
-__all__ = ["ALTITUDE_MARGIN_M", "MISSION_DIR", "Mission", "SurveyConfig", "default_mission", "lawnmower", "list_missions", "load_mission"]
+__all__ = ["ALTITUDE_MARGIN_M", "DEFAULT_ORIGIN_LAT_DEG", "DEFAULT_ORIGIN_LON_DEG", "MISSION_DIR", "Mission", "SurveyConfig", "default_mission", "lawnmower", "list_missions", "load_mission"]
 
 MISSION_DIR = Path(__file__).parent / "data" / "missions"
+
+# Where the world origin lies on the Earth unless a mission says (WGS 84 degrees; the Black Forest).
+DEFAULT_ORIGIN_LAT_DEG = 48.0
+DEFAULT_ORIGIN_LON_DEG = 8.0
 
 # Half-width (m) of the default altitude band around each leg's altitudes.
 ALTITUDE_MARGIN_M = 3.0
@@ -75,7 +79,10 @@ class Mission:
     must stay between for the whole mission; ``None`` gives each leg the band from the lower of its two
     end altitudes minus :data:`ALTITUDE_MARGIN_M` to the higher plus it (each waypoint's altitude
     +- 3 m). Leaving the band ends the run as ``altitude_violation``, so no planner completes an
-    under-canopy mission by flying above the trees.
+    under-canopy mission by flying above the trees. ``origin_lat_deg``, ``origin_lon_deg``: the
+    geodetic position (WGS 84, degrees) of the world origin, for GNSS fixes in recordings (default
+    :data:`DEFAULT_ORIGIN_LAT_DEG`, :data:`DEFAULT_ORIGIN_LON_DEG`, a forest in south-west Germany; the
+    origin's height is the simulation's ``site_altitude_m``).
     """
 
     waypoints_m: tuple[tuple[float, float, float], ...]
@@ -86,6 +93,8 @@ class Mission:
     start_heading_deg: float | None = None
     max_duration_s: float | None = None
     altitude_band_m: tuple[float, float] | None = None
+    origin_lat_deg: float = DEFAULT_ORIGIN_LAT_DEG
+    origin_lon_deg: float = DEFAULT_ORIGIN_LON_DEG
     name: str = "mission"
 
     def __post_init__(self) -> None:
@@ -122,6 +131,8 @@ class Mission:
                 raise InputError(
                     f"{label} altitude {p[2]!r} m is outside altitude_band_m [{band[0]:g}, {band[1]:g}]"
                 )
+        object.__setattr__(self, "origin_lat_deg", check_range("origin_lat_deg", self.origin_lat_deg, -90.0, 90.0))
+        object.__setattr__(self, "origin_lon_deg", check_range("origin_lon_deg", self.origin_lon_deg, -180.0, 180.0))
         if not isinstance(self.name, str) or not self.name:
             raise InputError(f"name must be a non-empty string, got {self.name!r}")
 

@@ -224,6 +224,29 @@ class RecedingHorizonPlanner:
         self.overriding = True
         return bank, True
 
+    def predicted_path_m(self, x_m: float, y_m: float, psi_rad: float, v_mps: float, bank_rad: float,
+                         target_xy_m, *, spacing_m: float = 2.0) -> np.ndarray:
+        """(K, 2) the path (m, world) of the last plan from (x, y, psi): each primitive of :attr:`plan`
+        held for ``primitive_s`` (a NaN one flown by the pursuit law toward ``target_xy_m``), sampled
+        about every ``spacing_m`` of path, the start first. ``bank_rad`` (the bank flown now) is not
+        needed: the plan holds it."""
+        cfg = self.config
+        n = max(2, int(math.ceil(v_mps * cfg.primitive_s / spacing_m)))
+        dt = cfg.primitive_s / n
+        tx, ty = float(target_xy_m[0]), float(target_xy_m[1])
+        out = [(x_m, y_m)]
+        x, y, psi = x_m, y_m, psi_rad
+        for bank in self.plan.tolist():
+            if math.isnan(bank):
+                for _ in range(n):
+                    x, y, psi = _pursuit_step(x, y, psi, tx, ty, v_mps, self.pursuit_gain, self.max_bank_rad, dt)
+                    out.append((x, y))
+            else:
+                xs, ys, ps = primitive_path(x, y, psi, v_mps, bank, dt * np.arange(1, n + 1))
+                out.extend(zip(xs.tolist(), ys.tolist()))
+                x, y, psi = float(xs[-1]), float(ys[-1]), float(ps[-1])
+        return np.asarray(out, dtype=float)
+
     def _keep_guidance(self, guidance_bank_rad: float) -> tuple[float, bool]:
         """Leave control to the guidance: no override, and no side remembered."""
         self.overriding = False

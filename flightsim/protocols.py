@@ -12,7 +12,8 @@ World frame: ENU (x east, y north, z up), metres.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -20,7 +21,7 @@ import numpy as np
 from uasim.config import check_positive
 from uasim.errors import InputError
 
-__all__ = ["ClearanceQuery", "RangeScan", "RangeSensor", "SensorLoad", "clearance_within"]
+__all__ = ["ClearanceQuery", "FlightMonitor", "RangeScan", "RangeSensor", "SensorLoad", "clearance_within"]
 
 
 @dataclass(frozen=True)
@@ -29,11 +30,15 @@ class RangeScan:
 
     ``origin_w`` (3,) is the sensor origin; ``endpoints_w`` (M, 3) holds, per beam, the hit point or,
     for a beam that hit nothing, the point at ``range_max_m`` along it; ``hit`` (M,) says which.
+    ``attributes``: optional per-return arrays, one entry per hit in the order of :attr:`hits_w`
+    (a LIDAR model that knows them gives ``intensity``, ``ring``, ``t_s`` from the scan start,
+    ``return_number``, ``instance_id``); the map ignores them, a recording keeps them.
     """
 
     origin_w: np.ndarray
     endpoints_w: np.ndarray
     hit: np.ndarray
+    attributes: Mapping[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         origin = np.asarray(self.origin_w, dtype=float).reshape(-1)
@@ -52,6 +57,11 @@ class RangeScan:
         object.__setattr__(self, "origin_w", origin)
         object.__setattr__(self, "endpoints_w", endpoints)
         object.__setattr__(self, "hit", hit)
+        n_hits = int(np.count_nonzero(hit))
+        for key, value in dict(self.attributes).items():
+            if np.shape(value) != (n_hits,):
+                raise InputError(f"RangeScan.attributes[{key!r}] must have one entry per hit ({n_hits}), "
+                                 f"got shape {np.shape(value)}")
 
     @property
     def hits_w(self) -> np.ndarray:
@@ -72,6 +82,24 @@ class RangeSensor(Protocol):
     def sense(self, world_from_body: np.ndarray, t_s: float, rng: np.random.Generator) -> RangeScan:
         """Scan from the vehicle pose ``world_from_body`` (4, 4) at time ``t_s`` (s)."""
         ...
+
+
+class FlightMonitor(Protocol):
+    """Told what a flight does while it flies (a recorder); ``simulate(..., monitor=)`` calls it.
+
+    ``scanned(index, t_s, world_from_body, scan)``: range sensor ``index`` returned ``scan`` (a
+    :class:`RangeScan`) at ``t_s`` s from the pose ``world_from_body`` (4, 4) it was taken at.
+    ``ticked(t_s, grid)``: once per simulated second (t = 0, 1, 2, ... s), with the vehicle's
+    :class:`~uasim.flightsim.mapping.OccupancyGrid` as it is then (read it, never change it).
+    ``decided(t_s, plan_xy_m, waypoints_reached)``: the avoidance decided; ``plan_xy_m`` (K, 2) is the
+    path it predicts (metres, world) while it overrides the guidance, empty (0, 2) while it does not.
+    """
+
+    def scanned(self, index: int, t_s: float, world_from_body: np.ndarray, scan: RangeScan) -> None: ...
+
+    def ticked(self, t_s: float, grid) -> None: ...
+
+    def decided(self, t_s: float, plan_xy_m: np.ndarray, waypoints_reached: int) -> None: ...
 
 
 @runtime_checkable

@@ -33,7 +33,7 @@ from uasim.flightsim.mapping import OccupancyGrid
 from uasim.flightsim.mission import Mission
 from uasim.flightsim.navsensors import Gnss, GnssConfig, Imu, ImuConfig, body_rates_and_specific_force
 from uasim.flightsim.planner import PlannerConfig, RecedingHorizonPlanner
-from uasim.flightsim.protocols import ClearanceQuery, RangeSensor
+from uasim.flightsim.protocols import ClearanceQuery, FlightMonitor, RangeSensor
 from uasim.flightsim.trajectory import TRAJECTORY_COLUMNS
 from uasim.flightsim.wind import Wind, WindConfig
 from uasim.config import check_choice, check_positive, check_range, from_mapping
@@ -262,6 +262,7 @@ def simulate(
     rng: np.random.Generator,
     wind_rng: np.random.Generator | None = None,
     progress: Callable[[float], None] | None = None,
+    monitor: FlightMonitor | None = None,
 ) -> FlightResult:
     """Fly ``mission`` with ``aircraft`` and the given sensors; return a :class:`FlightResult`.
 
@@ -275,6 +276,8 @@ def simulate(
     stream per range and navigation sensor, in that order) and, unless ``wind_rng`` is given, the
     wind turbulence (a last child); with ``wind_rng`` the wind has its own stream, so a caller can
     hold one fixed while the other changes. ``progress(fraction)`` is called about once per simulated second and with 1.0 at the end.
+    ``monitor`` (a :class:`~uasim.flightsim.protocols.FlightMonitor`, e.g. a recorder) is told every
+    scan, the map once per simulated second and every avoidance decision; it changes nothing flown.
 
     Raises InputError for bad inputs, among them an airspeed at or below the stall speed at the
     total mass and the start's air density.
@@ -380,6 +383,7 @@ def simulate(
     n_max_steps = int(math.ceil(max_duration / dt))
     log_every = max(1, int(round(1.0 / (config.log_rate_hz * dt))))
     progress_every = max(1, int(round(1.0 / dt)))
+    tick_every = progress_every if monitor is not None else 0
     # Each sensor fires at the first step at or after its next due time (s), so its mean rate is its own.
     sense_period = [1.0 / s.rate_hz for s in range_sensors]
     sense_due = [0.0] * len(range_sensors)
@@ -442,9 +446,13 @@ def simulate(
                     continue
                 scan = sensor.sense(pose, t, sensor_rngs[i])
                 grid.update(scan)
+                if monitor is not None:
+                    monitor.scanned(i, t, pose, scan)
                 if scan.hit.any():
                     hits.append(scan.endpoints_w[scan.hit])
                     hit_times.append((t, len(hits[-1])))
+        if tick_every and step % tick_every == 0:
+            monitor.ticked(t, grid)
         # Ground velocity for the guidance (air velocity plus wind).
         cos_g = math.cos(gamma)
         vg_x = v_air * cos_g * math.cos(psi) + wind_w[0]
@@ -460,6 +468,10 @@ def simulate(
                     x, y, psi, v_air, bank_g, guidance.target_m, mission.acceptance_radius_m,
                     next_target_xy_m=guidance.next_target_m,
                 )
+                if monitor is not None:
+                    plan = (avoidance.predicted_path_m(x, y, psi, v_air, avoid_bank, guidance.target_m)
+                            if overriding else np.zeros((0, 2)))
+                    monitor.decided(t, plan, guidance.waypoints_reached)
             if overriding:
                 bank = avoid_bank
         cmd_bank, cmd_gamma = bank, gamma_c

@@ -257,13 +257,15 @@ def write_camera_frames(
     out_dir: str | os.PathLike,
     rng: np.random.Generator,
     progress: Callable[[int], object] | None = None,
+    on_frame: Callable[[float, Frame], object] | None = None,
 ) -> int:
     """Render ``config`` at each vehicle pose ``poses`` (T, 4, 4) world_from_body and write the frames.
 
     ``times_s`` (T,) are the frame times in seconds (TUM timestamps, ``time_s`` in the JSON files).
     ``out_dir`` is the sensor's folder (created if missing; the CLI passes a temporary folder that it
     moves into place). ``rng`` draws the depth noise, frame after frame. ``progress(1)`` is called
-    after each frame. Returns the number of frames written. See the module docstring for the files.
+    after each frame; ``on_frame(t_s, frame)`` is handed each rendered frame (a recording). Returns the
+    number of frames written. See the module docstring for the files.
     """
     import cv2
 
@@ -290,6 +292,8 @@ def write_camera_frames(
 
     for i, (pose, t_s) in enumerate(zip(poses, times)):
         frame: Frame = render_frame(scene, config, pose, rng)
+        if on_frame is not None:
+            on_frame(float(t_s), frame)
         stem = f"{i:06d}"
         counts = np.round(frame.depth_z_m.astype(np.float64) / config.depth_png_scale_m)
         counts[(counts > _MAX_U16) | ~frame.valid] = 0

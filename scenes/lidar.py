@@ -834,10 +834,12 @@ class LidarRangeSensor:
 
     ``sense(world_from_body, t_s, rng)`` returns a ``RangeScan`` with the sensor origin, the returned
     points (world frame) followed by the ``range_max_m`` points of pulses that returned nothing, and
-    ``hit`` telling them apart.
+    ``hit`` telling them apart. With ``detailed=True`` (a recorded flight) every scan takes the full
+    echo model and its ``attributes`` carry each return's ``intensity``, ``ring``, ``t_s`` (s from the
+    scan start), ``return_number`` and ``instance_id``; the points, and so the flight, are the same.
     """
 
-    def __init__(self, scene, config: LidarConfig):
+    def __init__(self, scene, config: LidarConfig, *, detailed: bool = False):
         self.scene = scene
         self.config = config
         self.lidar = Lidar(config)
@@ -846,6 +848,7 @@ class LidarRangeSensor:
         self.power_w = config.power_w
         self.range_max_m = config.range_max_m
         self.rate_hz = config.rate_hz
+        self.detailed = bool(detailed)
         # No realism configured: one exact ray per pulse and every hit returned (the lean path of sense).
         self._exact = (config.noise_stddev_m == 0 and config.dropout_rate == 0 and config.min_return_intensity == 0
                        and len(self.lidar._pattern(0.0).energy) == 1)
@@ -874,14 +877,19 @@ class LidarRangeSensor:
     def sense(self, world_from_body: np.ndarray, t_s: float, rng: np.random.Generator):
         from uasim.flightsim.protocols import RangeScan
 
-        if self._exact and isinstance(world_from_body, np.ndarray):
+        if self._exact and not self.detailed and isinstance(world_from_body, np.ndarray):
             lean = self._sense_exact(world_from_body, t_s, rng)
             if lean is not None:
                 return RangeScan(origin_w=lean[0], endpoints_w=lean[1], hit=lean[2])
         res = self.lidar._run(self.scene, world_from_body, t0_s=t_s, rng=rng, want_misses=True)
-        endpoints = np.concatenate([res.cloud.xyz, res.miss_endpoints_w])
-        hit = np.r_[np.ones(len(res.cloud), bool), np.zeros(len(res.miss_endpoints_w), bool)]
-        return RangeScan(origin_w=res.origin_w, endpoints_w=endpoints, hit=hit)
+        cloud = res.cloud
+        endpoints = np.concatenate([cloud.xyz, res.miss_endpoints_w])
+        hit = np.r_[np.ones(len(cloud), bool), np.zeros(len(res.miss_endpoints_w), bool)]
+        attributes = {}
+        if self.detailed:
+            attributes = {"intensity": cloud.intensity, "ring": cloud.ring, "t_s": cloud.t_s,
+                          "return_number": cloud.return_number, "instance_id": cloud.instance_id}
+        return RangeScan(origin_w=res.origin_w, endpoints_w=endpoints, hit=hit, attributes=attributes)
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -189,6 +189,8 @@ def render(
     progress: Callable[[int], None] | None = None,
     overwrite: bool = False,
     phase: Phase | None = None,
+    on_scan: Callable[[Any, float, Any], None] | None = None,
+    on_frame: Callable[[Any, float, Any], None] | None = None,
 ) -> dict[str, list[Path]]:
     """Render every sensor at ``poses`` (T, 4, 4) world_from_body and ``times_s`` (T,) seconds.
 
@@ -203,6 +205,10 @@ def render(
     ``out_dir`` is checked before any work and written atomically (:func:`uasim.fileio.atomic_dir`): it
     ends as the complete output of this call, with ``uasim-manifest.json``, or untouched. A folder uasim
     wrote before is replaced whole; any other non-empty folder is refused unless ``overwrite``.
+
+    ``on_scan(config, t_s, cloud)`` and ``on_frame(config, t_s, frame)`` are handed every LIDAR scan
+    (the :class:`~uasim.scenes.pointcloud_io.PointCloud` written) and camera frame (the rendered
+    :class:`~uasim.scenes.camera.Frame`) as they are made (a recording).
     """
     from uasim.scenes.lidar import Lidar
 
@@ -248,6 +254,8 @@ def render(
                 for k in range(len(poses)):
                     cloud = lidar.scan(scene, poses[0] if single else track, t0_s=float(times_s[k]),
                                        rng=np.random.default_rng(frame_seeds[k]), frame=frame)
+                    if on_scan is not None:
+                        on_scan(cfg, float(times_s[k]), cloud)
                     rel = Path(f"{cfg.name}") if single else Path(cfg.name) / f"{k:06d}"
                     for fmt in formats:
                         target = tmp / rel.with_name(rel.name + FORMATS[fmt])
@@ -259,6 +267,8 @@ def render(
             else:
                 from uasim.scenes.camera_io import write_camera_frames
 
-                write_camera_frames(scene, cfg, poses, times_s, tmp / cfg.name, np.random.default_rng(child), frame_done)
+                sink = None if on_frame is None else (lambda t_s, f, cfg=cfg: on_frame(cfg, t_s, f))
+                write_camera_frames(scene, cfg, poses, times_s, tmp / cfg.name, np.random.default_rng(child), frame_done,
+                                    on_frame=sink)
                 written[cfg.name] = [out_dir / cfg.name]
     return written

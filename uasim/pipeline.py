@@ -33,6 +33,7 @@ from uasim.errors import InputError
 from uasim.progress import Phase, no_phase, renamed
 
 __all__ = [
+    "BAG_RECORD",
     "DEFAULT_SENSORS",
     "MAX_SEED",
     "RECORD_FIELDS",
@@ -396,6 +397,7 @@ class FlightRun:
     nav_log: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # IMU/GNSS measurements by sensor
     timings_s: dict[str, float] = field(default_factory=dict)  # wall clock, not part of the results
     reference_path_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # the feasibility path
+    recording: Any = field(default=None, repr=False)  # uasim.ros.flight.FlightRecorder while a bag is written
 
 
 def _trees_near_hits(tree_index, hits_xy: np.ndarray, radius_m: float, k: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -546,8 +548,12 @@ def _collision_report(scene, result, obstacle_band_m: float, near_m: float) -> d
     }
 
 
+BAG_RECORD = ("all", "failures")
+
+
 def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = None,
-               phase: Phase | None = None) -> FlightRun:
+               phase: Phase | None = None, bag: str | Path | None = None, bag_record: str = "all",
+               cameras: bool = False, overwrite: bool = False) -> FlightRun:
     """Fly ``config``: build or load the scene, place the sensors, simulate, and summarise.
 
     ``progress(fraction)``: the flight's progress, about once per simulated second. ``phase``: the
@@ -555,9 +561,25 @@ def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = 
     geometry" (loading the scene and building its ray-casting geometry along the route), "checking
     feasibility" (with ``feasibility=True``), "flying" (total 1.0, the fraction flown) and "summarising
     the flight".
+
+    ``bag``: also record the flight as a ROS 2 bag there (a rosbag2 folder, or a ``.mcap`` file;
+    :mod:`uasim.ros`), checked before any work and written atomically; ``overwrite`` lets it replace
+    a folder uasim did not write. ``bag_record``: ``"all"`` writes it always, ``"failures"`` only when
+    the outcome is not ``completed``. ``cameras``: render the suite's cameras along the flight at their
+    rates into the bag (phases "writing the bag", "rendering <camera>"). Recording changes nothing
+    flown: the summary is the same with or without it.
     """
+    from uasim.config import check_choice
+
     if not isinstance(config, FlyConfig):
         raise InputError(f"config must be a FlyConfig, got {type(config).__name__}")
+    check_choice("bag_record", bag_record, BAG_RECORD)
+    if cameras and bag is None:
+        raise InputError("cameras are rendered into the recording: give a bag (--bag OUT) with --cameras")
+    if bag is not None:
+        from uasim.ros.bag import check_bag_path
+
+        bag = check_bag_path(bag, overwrite=overwrite)
     phase = phase or no_phase
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="uasim-forest-") as tmp:
@@ -575,8 +597,15 @@ def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = 
 
         scene = load_scene(config.scene if config.scene is not None else generated)
         setup_s = time.perf_counter() - t0
-        run = _fly(config, scene, forest_bytes, progress, phase)
+        run = _fly(config, scene, forest_bytes, progress, phase, record=bag is not None)
+        if bag is not None and (bag_record == "all" or run.summary["outcome"] != "completed"):
+            from uasim.ros.record import write_flight_bag
+
+            t1 = time.perf_counter()
+            write_flight_bag(run, config, scene, bag, cameras=cameras, overwrite=overwrite, phase=phase)
+            run.timings_s["bag"] = time.perf_counter() - t1
     run.timings_s["setup"] = setup_s
+    run.recording = None  # scans and maps are large: the bag holds them
     return run
 
 
@@ -637,7 +666,7 @@ def _feasibility(config: FlyConfig, scene):
     return reference
 
 
-def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> FlightRun:
+def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase, *, record: bool = False) -> FlightRun:
     from uasim.flightsim.oracle import OracleConfig, OracleSensor
     from uasim.flightsim.protocols import SensorLoad
     from uasim.flightsim.simulate import simulate
@@ -649,7 +678,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> Flig
     range_sensors, loads, nav = [], [], []
     for c in sensor_configs:
         if isinstance(c, LidarConfig):
-            range_sensors.append(LidarRangeSensor(scene, c))
+            range_sensors.append(LidarRangeSensor(scene, c, detailed=record))
         elif isinstance(c, OracleConfig):
             range_sensors.append(OracleSensor(scene, c))
         elif getattr(c, "type", None) in NAV_TYPES:
@@ -668,6 +697,11 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> Flig
         reference = _feasibility(config, scene)
         feasibility_s = time.perf_counter() - t1
         t0 += feasibility_s
+    recorder = None
+    if record:
+        from uasim.ros.record import flight_recorder
+
+        recorder = flight_recorder(range_sensors)
     flown = phase("flying", 1.0)
 
     def report(fraction: float) -> None:
@@ -678,7 +712,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> Flig
     result = simulate(
         aircraft, mission, range_sensors=range_sensors, loads=loads, nav_sensors=nav, clearance=scene,
         config=config.sim_config, rng=np.random.default_rng(sensor_seq), wind_rng=np.random.default_rng(wind_seq),
-        progress=report,
+        progress=report, monitor=recorder,
     )
     flight_s = time.perf_counter() - t0
     phase("summarising the flight")
@@ -719,6 +753,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> Flig
         timings_s={"flight": flight_s, "prepare": prepare_s,
                    **({} if reference is None else {"feasibility": feasibility_s})},
         reference_path_m=np.zeros((0, 3)) if reference is None else reference.path_m,
+        recording=recorder,
     )
 
 

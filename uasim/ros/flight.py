@@ -1,0 +1,391 @@
+"""A flight as ROS 2 topics: the recorder that watches :func:`uasim.flightsim.simulate.simulate` and the
+bag it becomes.
+
+Topics (stamps: :data:`uasim.ros.bag.EPOCH_NS` + simulation time; frames: :mod:`uasim.ros.messages`):
+
+- ``/clock`` (rosgraph_msgs/Clock) and ``/tf`` (``odom`` -> ``base_link``) at the trajectory's log
+  rate; ``/tf_static`` (latched): ``map`` -> ``odom`` (identity) and ``base_link`` -> every sensor's
+  ``<name>_link`` from its mount pose, plus ``<camera>_link`` -> ``<camera>_optical``;
+- ``/uav/odom`` (nav_msgs/Odometry, the true pose; twist in ``base_link``), ``/uav/battery``
+  (sensor_msgs/BatteryState) and ``/uav/power`` (diagnostic_msgs/DiagnosticArray: energy, energy used,
+  total, propulsion and sensor power, exact decimal strings) at the log rate;
+- ``/uav/imu/<name>`` (sensor_msgs/Imu) and ``/uav/gnss/<name>`` (sensor_msgs/NavSatFix) from the
+  navigation sensors' logged measurements; the GNSS ENU positions become latitude, longitude and
+  ellipsoidal height about the mission's ``origin_lat_deg``/``origin_lon_deg`` and the site altitude
+  through pymap3d (WGS 84);
+- ``/uav/lidar/<name>/points`` (sensor_msgs/PointCloud2, every scan, the returns in ``<name>_link``:
+  x, y, z, intensity, t (s from the scan start) float32, ring uint16, return_number uint8,
+  instance_id int32) and, for single-channel spinning scanners, ``/uav/lidar/<name>/scan``
+  (sensor_msgs/LaserScan: per azimuth the nearest return, +inf where none);
+- ``/uav/map`` (nav_msgs/OccupancyGrid, latched, 1 Hz): the vehicle's own map, cropped to the cells
+  observed so far (-1 unknown, 0..100 the occupancy probability in percent);
+- ``/uav/plan`` (nav_msgs/Path) at each avoidance decision: the avoidance plan while it overrides
+  the guidance, then the waypoints still to fly;
+- ``/forest/trees`` (visualization_msgs/MarkerArray, latched): a cylinder per trunk, an ellipsoid per
+  crown, from the tree table;
+- MCAP metadata ``uasim.config`` and ``uasim.summary`` (each top-level entry as JSON).
+
+BatteryState has no electrical model behind it: the point-mass model knows energy and power, so
+``voltage`` is :data:`NOMINAL_PACK_VOLTAGE_V` and current, charge and capacity are the power and
+energy at that voltage (current negative while discharging, as ROS has it).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from uasim.ros.bag import BagWriter, stamp_ns
+from uasim.ros.messages import (CLOUD_DTYPE, header, make, pointcloud2, pose, quaternions_xyzw, ros_time,
+                                transform_stamped)
+
+__all__ = ["NOMINAL_PACK_VOLTAGE_V", "FlightRecorder", "LidarTopics", "SensorFrame", "cloud_points", "json_metadata",
+           "write_flight_topics", "write_motion", "write_static_frames", "write_trees"]
+
+# A 6S lithium-polymer pack's nominal voltage (V): what BatteryState's current and charge assume.
+NOMINAL_PACK_VOLTAGE_V = 22.2
+_MAP_PERIOD_S = 1.0
+
+
+class SensorFrame:
+    """A sensor's name, kind (``lidar``, ``camera``, ``imu``, ``gnss``) and mount ``body_from_sensor`` (4, 4)."""
+
+    def __init__(self, name: str, kind: str, body_from_sensor: np.ndarray | None = None, config: Any = None):
+        self.name, self.kind, self.config = name, kind, config
+        self.body_from_sensor = np.eye(4) if body_from_sensor is None else np.asarray(body_from_sensor, float)
+
+    @property
+    def link(self) -> str:
+        return f"{self.name}_link"
+
+
+class FlightRecorder:
+    """A :class:`uasim.flightsim.protocols.FlightMonitor` that keeps what a bag needs beyond the
+    :class:`~uasim.pipeline.FlightRun`: each scan's returns in the sensor frame (float32, with their
+    attributes), the map each second (cropped, int8) and each avoidance plan.
+
+    ``lidars``: the :class:`SensorFrame` of each range sensor, in ``simulate``'s order (None for one
+    that writes the map itself, the oracle).
+    """
+
+    def __init__(self, lidars: Sequence[SensorFrame | None]):
+        self.lidars = list(lidars)
+        self.scans: list[list[tuple[float, np.ndarray]]] = [[] for _ in self.lidars]
+        self.maps: list[tuple[float, dict]] = []
+        self.plans: list[tuple[float, np.ndarray, int]] = []
+
+    def scanned(self, index: int, t_s: float, world_from_body: np.ndarray, scan) -> None:
+        frame = self.lidars[index]
+        if frame is None:
+            return
+        w_from_s = world_from_body @ frame.body_from_sensor
+        pts_s = (scan.hits_w - w_from_s[:3, 3]) @ w_from_s[:3, :3]
+        self.scans[index].append((float(t_s), cloud_points(pts_s, scan.attributes)))
+
+    def ticked(self, t_s: float, grid) -> None:
+        log = grid.log_odds
+        rows = np.flatnonzero(log.any(axis=1))
+        if rows.size == 0:
+            self.maps.append((float(t_s), {"grid": grid, "empty": True}))
+            return
+        cols = np.flatnonzero(log[rows[0]: rows[-1] + 1].any(axis=0))
+        crop = log[rows[0]: rows[-1] + 1, cols[0]: cols[-1] + 1]
+        occupancy = np.where(crop == 0.0, -1, np.rint(100.0 / (1.0 + np.exp(-crop.astype(np.float64))))).astype(np.int8)
+        self.maps.append((float(t_s), {"grid": grid, "empty": False, "ix0": int(cols[0]), "iy0": int(rows[0]),
+                                       "data": occupancy}))
+
+    def decided(self, t_s: float, plan_xy_m: np.ndarray, waypoints_reached: int) -> None:
+        self.plans.append((float(t_s), np.array(plan_xy_m, dtype=float).reshape(-1, 2), int(waypoints_reached)))
+
+
+# ---- static frames ------------------------------------------------------------------------------
+def write_static_frames(bag: BagWriter, frames: Sequence[SensorFrame], t_ns: int) -> None:
+    """``/tf_static`` (latched): map -> odom, base_link -> each sensor link, camera link -> optical."""
+    from uasim.frames import rotation_from_ypr
+
+    bag.topic("/tf_static", "tf2_msgs/msg/TFMessage", latched=True)
+    identity = (0.0, 0.0, 0.0, 1.0)
+    transforms = [transform_stamped(t_ns, "map", "odom", (0.0, 0.0, 0.0), identity)]
+    for f in frames:
+        q = quaternions_xyzw(f.body_from_sensor[:3, :3])[0]
+        transforms.append(transform_stamped(t_ns, "base_link", f.link, f.body_from_sensor[:3, 3], q))
+        if f.kind == "camera":
+            # OpenCV optical frame (x right, y down, z forward) in the FLU mount frame.
+            optical = rotation_from_ypr(-math.pi / 2, 0.0, -math.pi / 2)
+            transforms.append(transform_stamped(t_ns, f.link, f"{f.name}_optical", (0.0, 0.0, 0.0),
+                                                quaternions_xyzw(optical)[0]))
+    bag.write("/tf_static", t_ns, bag.types["tf2_msgs/msg/TFMessage"](transforms=transforms))
+
+
+# ---- the flight -----------------------------------------------------------------------------------
+def _body_poses(traj: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    from uasim.frames import world_from_body
+
+    poses = world_from_body(traj["x_m"], traj["y_m"], traj["z_m"], traj["psi_rad"], traj["gamma_rad"], traj["phi_rad"])
+    return poses.reshape(-1, 4, 4), quaternions_xyzw(poses.reshape(-1, 4, 4)[:, :3, :3])
+
+
+def write_motion(bag: BagWriter, times_s: np.ndarray, world_from_body: np.ndarray) -> None:
+    """``/clock`` and ``/tf`` (``odom`` -> ``base_link``) at each of ``times_s`` (s) from the poses (T, 4, 4)."""
+    bag.topic("/clock", "rosgraph_msgs/msg/Clock")
+    bag.topic("/tf", "tf2_msgs/msg/TFMessage")
+    types = bag.types
+    poses = np.asarray(world_from_body, float).reshape(-1, 4, 4)
+    quats = quaternions_xyzw(poses[:, :3, :3]) if len(poses) else np.zeros((0, 4))
+    for k, ns in enumerate(np.atleast_1d(stamp_ns(times_s)).tolist()):
+        bag.write("/clock", ns, types["rosgraph_msgs/msg/Clock"](clock=ros_time(ns)))
+        bag.write("/tf", ns, types["tf2_msgs/msg/TFMessage"](
+            transforms=[transform_stamped(ns, "odom", "base_link", poses[k, :3, 3], quats[k])]))
+
+
+def _vector(types, xyz):
+    return types["geometry_msgs/msg/Vector3"](x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2]))
+
+
+def _write_state(bag: BagWriter, traj: Mapping[str, np.ndarray], battery_j: float) -> None:
+    """/clock, /tf, /uav/odom, /uav/battery and /uav/power at every trajectory row."""
+    from uasim.flightsim.atmosphere import G0_MPS2
+    from uasim.flightsim.navsensors import body_rates_and_specific_force
+
+    types = bag.types
+    for name, msgtype in (("/uav/odom", "nav_msgs/msg/Odometry"), ("/uav/battery", "sensor_msgs/msg/BatteryState"),
+                          ("/uav/power", "diagnostic_msgs/msg/DiagnosticArray")):
+        bag.topic(name, msgtype)
+    t = np.asarray(traj["t_s"], float)
+    poses, quats = _body_poses(traj)
+    write_motion(bag, t, poses)
+    if len(t) == 0:
+        return
+    stamps = stamp_ns(t)
+    psi, phi, gamma, v = (np.asarray(traj[k], float) for k in ("psi_rad", "phi_rad", "gamma_rad", "v_mps"))
+    dt = np.diff(t, prepend=t[0])
+    dphi = np.where(dt > 0, np.diff(phi, prepend=phi[0]) / np.where(dt > 0, dt, 1.0), 0.0)
+    dgamma = np.where(dt > 0, np.diff(gamma, prepend=gamma[0]) / np.where(dt > 0, dt, 1.0), 0.0)
+    energy0 = float(traj["energy_j"][0])
+    volts = NOMINAL_PACK_VOLTAGE_V
+    capacity_ah = battery_j / (volts * 3600.0)
+    zero6 = np.zeros(36)
+    for k in range(len(t)):
+        ns = int(stamps[k])
+        pos = (traj["x_m"][k], traj["y_m"][k], traj["z_m"][k])
+        _, w_b = body_rates_and_specific_force(float(psi[k]), float(phi[k]), float(gamma[k]), float(v[k]),
+                                               psi_dot_rad_s=G0_MPS2 * math.tan(float(phi[k])) / float(v[k]),
+                                               phi_dot_rad_s=float(dphi[k]), gamma_dot_rad_s=float(dgamma[k]))
+        bag.write("/uav/odom", ns, types["nav_msgs/msg/Odometry"](
+            header=header(ns, "odom"), child_frame_id="base_link",
+            pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose(pos, quats[k]), covariance=zero6),
+            twist=types["geometry_msgs/msg/TwistWithCovariance"](
+                twist=types["geometry_msgs/msg/Twist"](linear=_vector(types, (v[k], 0.0, 0.0)), angular=_vector(types, w_b)),
+                covariance=zero6)))
+        energy, power, sensor_power = float(traj["energy_j"][k]), float(traj["power_w"][k]), float(traj["sensor_power_w"][k])
+        bag.write("/uav/battery", ns, make(
+            "sensor_msgs/msg/BatteryState", header=header(ns, "base_link"), voltage=volts,
+            temperature=math.nan, current=-power / volts, charge=energy / (volts * 3600.0), capacity=capacity_ah,
+            design_capacity=capacity_ah, percentage=energy / battery_j if battery_j > 0 else math.nan,
+            power_supply_status=2, power_supply_health=1, power_supply_technology=3, present=True,
+            location="uav"))
+        values = {"energy_j": energy, "energy_used_j": energy0 - energy, "power_w": power,
+                  "propulsion_power_w": power - sensor_power, "sensor_power_w": sensor_power}
+        bag.write("/uav/power", ns, types["diagnostic_msgs/msg/DiagnosticArray"](
+            header=header(ns, "base_link"), status=[types["diagnostic_msgs/msg/DiagnosticStatus"](
+                level=0, name="uav/power", message="", hardware_id="battery",
+                values=[types["diagnostic_msgs/msg/KeyValue"](key=key, value=repr(val)) for key, val in values.items()])]))
+
+
+def _write_nav(bag: BagWriter, nav_log: Mapping[str, Mapping[str, np.ndarray]], nav_configs: Mapping[str, Any],
+               origin_lla: tuple[float, float, float]) -> None:
+    import pymap3d
+
+    types = bag.types
+    for name, log in nav_log.items():
+        cfg = nav_configs.get(name)
+        stamps = stamp_ns(np.asarray(log["t_s"], float))
+        if "accel_b_mps2" in log:
+            topic = f"/uav/imu/{name}"
+            bag.topic(topic, "sensor_msgs/msg/Imu")
+            gyro_var = (cfg.gyro_white_std_rad_s ** 2) if cfg is not None else 0.0
+            accel_var = (cfg.accel_white_std_mps2 ** 2) if cfg is not None else 0.0
+            orient_cov = np.zeros(9)
+            orient_cov[0] = -1.0  # no orientation estimate (REP 145)
+            for k, ns in enumerate(stamps.tolist()):
+                bag.write(topic, ns, types["sensor_msgs/msg/Imu"](
+                    header=header(ns, f"{name}_link"), orientation=types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                    orientation_covariance=orient_cov, angular_velocity=_vector(types, log["gyro_b_rad_s"][k]),
+                    angular_velocity_covariance=np.diag([gyro_var] * 3).reshape(-1),
+                    linear_acceleration=_vector(types, log["accel_b_mps2"][k]),
+                    linear_acceleration_covariance=np.diag([accel_var] * 3).reshape(-1)))
+        else:
+            topic = f"/uav/gnss/{name}"
+            bag.topic(topic, "sensor_msgs/msg/NavSatFix")
+            enu = np.asarray(log["position_w_m"], float).reshape(-1, 3)
+            lat, lon, alt = pymap3d.enu2geodetic(enu[:, 0], enu[:, 1], enu[:, 2], *origin_lla)
+            lat, lon, alt = (np.atleast_1d(np.asarray(a, float)) for a in (lat, lon, alt))
+            h_var = cfg.horizontal_stddev_m ** 2 if cfg is not None else 0.0
+            v_var = cfg.vertical_stddev_m ** 2 if cfg is not None else 0.0
+            cov = np.diag([h_var, h_var, v_var]).reshape(-1)
+            status = types["sensor_msgs/msg/NavSatStatus"](status=0, service=1)
+            for k, ns in enumerate(stamps.tolist()):
+                bag.write(topic, ns, types["sensor_msgs/msg/NavSatFix"](
+                    header=header(ns, f"{name}_link"), status=status, latitude=float(lat[k]), longitude=float(lon[k]),
+                    altitude=float(alt[k]), position_covariance=cov, position_covariance_type=2))
+
+
+def _laser_scan(types, ns: int, frame: SensorFrame, points: np.ndarray):
+    """sensor_msgs/LaserScan of a single-channel spinning LIDAR's scan: per azimuth the nearest return."""
+    cfg = frame.config
+    n = cfg.azimuth_count
+    res = math.radians(cfg.horizontal_resolution_deg)
+    az0 = math.radians(float(cfg.azimuths_deg[0]))
+    ranges = np.full(n, np.inf, np.float32)
+    intensities = np.zeros(n, np.float32)
+    if len(points):
+        rng = np.sqrt(points["x"].astype(np.float64) ** 2 + points["y"] ** 2 + points["z"] ** 2)
+        beam = np.rint(points["t"].astype(np.float64) * cfg.rate_hz * 2.0 * math.pi / res).astype(np.int64) % n
+        order = np.lexsort((rng, beam))  # per beam, nearest first
+        first = order[np.r_[True, beam[order][1:] != beam[order][:-1]]]
+        ranges[beam[first]] = rng[first]
+        intensities[beam[first]] = points["intensity"][first]
+    period = 1.0 / cfg.rate_hz
+    return types["sensor_msgs/msg/LaserScan"](
+        header=header(ns, frame.link), angle_min=az0, angle_max=az0 + (n - 1) * res, angle_increment=res,
+        time_increment=period * res / (2.0 * math.pi), scan_time=period, range_min=float(cfg.range_min_m),
+        range_max=float(cfg.range_max_m), ranges=ranges, intensities=intensities)
+
+
+class LidarTopics:
+    """The topics of one LIDAR (a :class:`SensorFrame`): ``/uav/lidar/<name>/points`` for every scan and,
+    for a single-channel spinning scanner, ``/uav/lidar/<name>/scan``; ``write(t_s, points)`` adds a scan
+    (a :data:`~uasim.ros.messages.CLOUD_DTYPE` array in the sensor frame)."""
+
+    def __init__(self, bag: BagWriter, frame: SensorFrame) -> None:
+        self.bag, self.frame = bag, frame
+        self.points_topic = f"/uav/lidar/{frame.name}/points"
+        self.scan_topic = f"/uav/lidar/{frame.name}/scan"
+        bag.topic(self.points_topic, "sensor_msgs/msg/PointCloud2")
+        cfg = frame.config
+        self.single = cfg is not None and getattr(cfg, "pattern", "") == "spinning" and len(cfg.elevations_deg) == 1
+        if self.single:
+            bag.topic(self.scan_topic, "sensor_msgs/msg/LaserScan")
+
+    def write(self, t_s: float, points: np.ndarray) -> None:
+        ns = stamp_ns(t_s)
+        self.bag.write(self.points_topic, ns, pointcloud2(ns, self.frame.link, points))
+        if self.single:
+            self.bag.write(self.scan_topic, ns, _laser_scan(self.bag.types, ns, self.frame, points))
+
+
+def cloud_points(xyz_s: np.ndarray, attributes: Mapping[str, np.ndarray] | None) -> np.ndarray:
+    """A :data:`~uasim.ros.messages.CLOUD_DTYPE` array from sensor-frame points (N, 3) and per-point
+    ``intensity``, ``t_s``, ``ring``, ``return_number``, ``instance_id`` (absent: one return, no label)."""
+    out = np.zeros(len(xyz_s), CLOUD_DTYPE)
+    out["x"], out["y"], out["z"] = xyz_s[:, 0], xyz_s[:, 1], xyz_s[:, 2]
+    if attributes:
+        out["intensity"] = attributes["intensity"]
+        out["t"] = attributes["t_s"]
+        out["ring"] = attributes["ring"]
+        out["return_number"] = attributes["return_number"]
+        out["instance_id"] = attributes["instance_id"]
+    else:
+        out["return_number"] = 1
+        out["instance_id"] = -1
+    return out
+
+
+def _write_scans(bag: BagWriter, recorder: FlightRecorder) -> None:
+    for frame, scans in zip(recorder.lidars, recorder.scans):
+        if frame is not None:
+            topics = LidarTopics(bag, frame)
+            for t_s, points in scans:
+                topics.write(t_s, points)
+
+
+def _write_maps(bag: BagWriter, recorder: FlightRecorder) -> None:
+    bag.topic("/uav/map", "nav_msgs/msg/OccupancyGrid", latched=True)
+    types = bag.types
+    for t_s, snap in recorder.maps:
+        grid, ns = snap["grid"], stamp_ns(t_s)
+        if snap["empty"]:
+            ix0 = iy0 = 0
+            data = np.full((1, 1), -1, np.int8)
+        else:
+            ix0, iy0, data = snap["ix0"], snap["iy0"], snap["data"]
+        res = grid.resolution_m
+        origin = (grid.xmin_m + ix0 * res, grid.ymin_m + iy0 * res, 0.0)
+        info = types["nav_msgs/msg/MapMetaData"](
+            map_load_time=ros_time(ns), resolution=float(res), width=int(data.shape[1]), height=int(data.shape[0]),
+            origin=pose(origin, (0.0, 0.0, 0.0, 1.0)))
+        bag.write("/uav/map", ns, types["nav_msgs/msg/OccupancyGrid"](
+            header=header(ns, "map"), info=info, data=np.ascontiguousarray(data).reshape(-1)))
+
+
+def _path(types, ns: int, xyz: np.ndarray):
+    stamped = []
+    for k in range(len(xyz)):
+        nxt = xyz[min(k + 1, len(xyz) - 1)] - xyz[max(k - 1, 0)] if len(xyz) > 1 else np.array([1.0, 0.0, 0.0])
+        yaw = math.atan2(nxt[1], nxt[0])
+        q = (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
+        stamped.append(types["geometry_msgs/msg/PoseStamped"](header=header(ns, "map"), pose=pose(xyz[k], q)))
+    return types["nav_msgs/msg/Path"](header=header(ns, "map"), poses=stamped)
+
+
+def _write_plans(bag: BagWriter, recorder: FlightRecorder, route_m: np.ndarray, traj: Mapping[str, np.ndarray]) -> None:
+    bag.topic("/uav/plan", "nav_msgs/msg/Path")
+    route = np.asarray(route_m, float).reshape(-1, 3)
+    plans = recorder.plans or [(0.0, np.zeros((0, 2)), 0)]
+    t_log, z_log = np.asarray(traj["t_s"], float), np.asarray(traj["z_m"], float)
+    for t_s, plan_xy, reached in plans:
+        z = float(np.interp(t_s, t_log, z_log)) if len(t_log) else 0.0
+        plan = np.column_stack([plan_xy, np.full(len(plan_xy), z)])
+        ns = stamp_ns(t_s)
+        bag.write("/uav/plan", ns, _path(bag.types, ns, np.vstack([plan, route[reached:]])))
+
+
+def write_trees(bag: BagWriter, tree_table, t_ns: int) -> None:
+    """``/forest/trees`` (latched MarkerArray): a brown cylinder per trunk, a green ellipsoid per crown."""
+    bag.topic("/forest/trees", "visualization_msgs/msg/MarkerArray", latched=True)
+    types = bag.types
+    markers = []
+    if tree_table is not None and len(tree_table):
+        colour = types["std_msgs/msg/ColorRGBA"]
+        brown, green = colour(r=0.45, g=0.3, b=0.15, a=1.0), colour(r=0.15, g=0.5, b=0.2, a=0.8)
+        table = tree_table
+        for k in range(len(table.x_m)):
+            x, y, z0 = float(table.x_m[k]), float(table.y_m[k]), float(table.base_z_m[k])
+            h, cb = float(table.height_m[k]), float(table.crown_base_m[k])
+            rt, rc = float(table.trunk_radius_m[k]), float(table.crown_radius_m[k])
+            tree_id = int(table.id[k])
+            markers.append(make("visualization_msgs/msg/Marker", header=header(t_ns, "map"), ns="trunks", id=tree_id,
+                                type=3, action=0, pose=pose((x, y, z0 + h / 2.0), (0.0, 0.0, 0.0, 1.0)),
+                                scale=_vector(types, (2 * rt, 2 * rt, h)), color=brown))
+            markers.append(make("visualization_msgs/msg/Marker", header=header(t_ns, "map"), ns="crowns", id=tree_id,
+                                type=2, action=0, pose=pose((x, y, z0 + (cb + h) / 2.0), (0.0, 0.0, 0.0, 1.0)),
+                                scale=_vector(types, (2 * rc, 2 * rc, max(h - cb, 0.01))), color=green))
+    bag.write("/forest/trees", t_ns, types["visualization_msgs/msg/MarkerArray"](markers=markers))
+
+
+def json_metadata(data: Mapping[str, Any]) -> dict[str, str]:
+    """Each top-level entry of ``data`` as compact JSON text (MCAP metadata holds strings)."""
+    from uasim.pipeline import _json_default
+
+    return {str(k): json.dumps(v, sort_keys=True, default=_json_default) for k, v in data.items()}
+
+
+def write_flight_topics(bag: BagWriter, run, recorder: FlightRecorder, frames: Sequence[SensorFrame], *,
+                        nav_configs: Mapping[str, Any], origin_lla: tuple[float, float, float],
+                        config: Mapping[str, Any]) -> None:
+    """Every topic of a flown :class:`~uasim.pipeline.FlightRun` (module docstring) and its metadata."""
+    t0 = stamp_ns(0.0)
+    write_static_frames(bag, frames, t0)
+    write_trees(bag, run.tree_table, t0)
+    battery_j = float(run.summary["aircraft"]["battery_wh"]) * 3600.0
+    _write_state(bag, run.trajectory, battery_j)
+    _write_nav(bag, run.nav_log, nav_configs, origin_lla)
+    _write_scans(bag, recorder)
+    _write_maps(bag, recorder)
+    _write_plans(bag, recorder, run.route_m, run.trajectory)
+    bag.add_metadata("uasim.config", json_metadata(config))
+    bag.add_metadata("uasim.summary", json_metadata(run.summary))
