@@ -28,9 +28,12 @@ from uasim.cli._help import PresetsCommand, aircraft_names, mission_names, senso
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
 @click.option("-o", "--output", "output", default=None, type=click.Path(file_okay=False),
               help="Report folder [default: runs/<timestamp>]; a folder uasim wrote is replaced whole.")
-@click.option("--overwrite", is_flag=True, help="Also replace an output folder that uasim did not write.")
+@click.option("--overwrite", is_flag=True, help="Also replace an output folder (or --bag folder) that uasim did not write.")
+@click.option("--bag", default=None, type=click.Path(),
+              help="Also record the flight as a ROS 2 bag: a rosbag2 folder, or a file ending in .mcap.")
+@click.option("--cameras", is_flag=True, help="Render the suite's cameras along the flight at their rates into --bag.")
 def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_seed, avoidance, feasibility, quiet,
-        output, overwrite) -> None:
+        output, overwrite, bag, cameras) -> None:
     """Fly a mission and write summary.json, trajectory.csv, lidar_map.ply, map.png and power.png."""
     import time
     from pathlib import Path
@@ -54,7 +57,7 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
         if out == Path("runs") / out.name:
             out.parent.mkdir(exist_ok=True)
         check_output_dir(out, overwrite=overwrite)  # before the flight, not after it
-        run = run_flight(config, phase=phase)
+        run = run_flight(config, phase=phase, bag=bag, cameras=cameras, overwrite=overwrite)
         write_flight_outputs(run, out, overwrite=overwrite, phase=phase)
     s = run.summary
     click.echo(f"outcome            {s['outcome']}")
@@ -76,3 +79,5 @@ def fly(scene, mission, aircraft, sensors, guidance, seed, forest_seed, noise_se
         click.echo(f"trees detected     {s['map']['trees_detected']}/{s['map']['trees_in_range']} in range ({frac:.0%}), "
                    f"{s['map']['hits_per_detected_tree']:.0f} hits per tree")
     click.echo(f"report             {out / 'summary.json'} (map.png, power.png, trajectory.csv, lidar_map.ply)")
+    if bag:
+        click.echo(f"bag                {bag}")

@@ -21,8 +21,11 @@ from uasim.cli._help import PresetsCommand, render_sensor_names
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False),
               help="Output folder; a folder uasim wrote is replaced whole.  [required]")
 @click.option("--out", "old_out_dir", hidden=True, type=click.Path(file_okay=False))  # the old name of --output
-@click.option("--overwrite", is_flag=True, help="Also replace an output folder that uasim did not write.")
-def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, quiet, out_dir, old_out_dir, overwrite):
+@click.option("--overwrite", is_flag=True, help="Also replace an output folder (or --bag folder) that uasim did not write.")
+@click.option("--bag", default=None, type=click.Path(),
+              help="With --trajectory: also write the scans and frames as a ROS 2 bag (a rosbag2 folder, or a .mcap file).")
+def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, quiet, out_dir, old_out_dir, overwrite,
+           bag):
     """Render sensors in SCENE (USD, OBJ, PLY, GLB) at --pose, or along --trajectory at --rate."""
     from uasim.scenes.render import load_trajectory_frames, parse_pose, render as render_scene
     from uasim.errors import InputError
@@ -42,16 +45,23 @@ def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, quie
     else:
         if rate_hz is not None:
             raise InputError("--rate applies to --trajectory only")
+        if bag is not None:
+            raise InputError("--bag applies to --trajectory only (a recording along a flown path)")
         poses, times_s = parse_pose(pose)[None], [0.0]
     from uasim.cli._progress import PhaseReporter
 
     with PhaseReporter(enabled=not quiet) as phase:
+        if bag is not None:
+            from uasim.ros.record import record_render as render_scene  # the same render, and the bag
+        kwargs = {} if bag is None else {"bag": bag}
         written = render_scene(scene, poses=poses, times_s=times_s, sensors=list(sensors), out_dir=out_dir,
                                formats=formats, frame=frame, seed=seed, phase=phase,
-                               overwrite=overwrite)
+                               overwrite=overwrite, **kwargs)
     for name, paths in written.items():
         if len(poses) > 1:  # one folder per sensor
             click.echo(f"{name}: {len(poses)} frames in {paths[0] if len(paths) == 1 else paths[0].parent}")
         else:
             for path in paths:
                 click.echo(f"{name}: {path}")
+    if bag is not None:
+        click.echo(f"bag: {bag}")

@@ -67,11 +67,11 @@ def check_bag_path(path: str | os.PathLike, *, overwrite: bool = False) -> Path:
     from uasim.fileio import check_output_dir, check_parent_writable
 
     path = Path(path)
-    if is_mcap_path(path):
-        if path.is_dir():
-            raise InputError(f"bag {str(path)!r} is a folder; give a new .mcap file name or a rosbag2 folder name")
-        return check_parent_writable(path)
     try:
+        if is_mcap_path(path):
+            if path.is_dir():
+                raise InputError(f"{str(path)!r} is a folder; give a new .mcap file name or a rosbag2 folder name")
+            return check_parent_writable(path)
         return check_output_dir(path, overwrite=overwrite)
     except InputError as exc:
         raise InputError(f"bag: {exc} (a bag is a rosbag2 folder, or a file ending in .mcap)") from None

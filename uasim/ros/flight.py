@@ -105,7 +105,7 @@ class FlightRecorder:
 # ---- static frames ------------------------------------------------------------------------------
 def write_static_frames(bag: BagWriter, frames: Sequence[SensorFrame], t_ns: int) -> None:
     """``/tf_static`` (latched): map -> odom, base_link -> each sensor link, camera link -> optical."""
-    from uasim.frames import rotation_from_ypr
+    from uasim.scenes.camera import SENSOR_FROM_OPTICAL
 
     bag.topic("/tf_static", "tf2_msgs/msg/TFMessage", latched=True)
     identity = (0.0, 0.0, 0.0, 1.0)
@@ -115,9 +115,8 @@ def write_static_frames(bag: BagWriter, frames: Sequence[SensorFrame], t_ns: int
         transforms.append(transform_stamped(t_ns, "base_link", f.link, f.body_from_sensor[:3, 3], q))
         if f.kind == "camera":
             # OpenCV optical frame (x right, y down, z forward) in the FLU mount frame.
-            optical = rotation_from_ypr(-math.pi / 2, 0.0, -math.pi / 2)
             transforms.append(transform_stamped(t_ns, f.link, f"{f.name}_optical", (0.0, 0.0, 0.0),
-                                                quaternions_xyzw(optical)[0]))
+                                                quaternions_xyzw(SENSOR_FROM_OPTICAL)[0]))
     bag.write("/tf_static", t_ns, bag.types["tf2_msgs/msg/TFMessage"](transforms=transforms))
 
 

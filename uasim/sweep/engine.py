@@ -97,15 +97,20 @@ class SweepOutcome:
 
 
 # -- the task ----------------------------------------------------------------------------------------
-def _fly_record(config) -> dict[str, Any]:
+def _fly_record(config, bag: str | None = None, bag_record: str = "all") -> dict[str, Any]:
     from uasim.pipeline import run_flight, run_record
 
-    return run_record(run_flight(config))
+    return run_record(run_flight(config, bag=bag, bag_record=bag_record))
 
 
 def _one_line(exc: BaseException) -> str:
     text = " ".join(f"{type(exc).__name__}: {exc}".split())
     return text[:_ERROR_CHARS]
+
+
+def bag_path(bag_dir: Path, run_id: int) -> Path:
+    """Where a sweep keeps the ROS 2 bag of run ``run_id``: ``bags/run-<run_id>.mcap`` in its folder."""
+    return Path(bag_dir) / f"run-{int(run_id):06d}.mcap"
 
 
 def error_record(run_id: int, message: str, *, wall_s: float = math.nan, attempts: int = 1) -> dict[str, Any]:
@@ -121,13 +126,18 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
     """Fly one planned run (a Dask task): its record, or an error record carrying the exception's message.
 
     ``payload`` holds ``run_id``, ``config`` (the run's FlyConfig) and ``run_fn`` (config -> record;
-    None for :func:`uasim.pipeline.run_flight` + :func:`uasim.pipeline.run_record`).
+    None for :func:`uasim.pipeline.run_flight` + :func:`uasim.pipeline.run_record`), and may hold
+    ``bag`` (a ``.mcap`` path) with ``record`` ("all" or "failures"): the flight's ROS 2 bag.
     """
     from uasim.threads import limit_threads
 
     t0 = time.perf_counter()
     limit_threads(1)  # numba's thread count is per calling thread: cap the one that runs the flight
-    run_fn = payload.get("run_fn") or _fly_record
+    run_fn = payload.get("run_fn")
+    if run_fn is None and payload.get("bag") is not None:
+        bag, mode = payload["bag"], payload["record"]
+        run_fn = lambda config: _fly_record(config, bag=bag, bag_record=mode)  # noqa: E731
+    run_fn = run_fn or _fly_record
     try:
         record = dict(run_fn(payload["config"]))
     except Exception as exc:  # noqa: BLE001 - any failure of one flight is that run's result, not the sweep's
@@ -622,9 +632,13 @@ def run_sweep(
                     progress(finished_before + ran, total, successes)
 
             t0 = time.perf_counter()
+            bag_dir = None
+            if spec.record != "none":
+                bag_dir = out_dir / "bags"
+                bag_dir.mkdir(exist_ok=True)
             run_tasks(client, ((r, plan.config_for(r)) for r in todo), key_prefix=f"uasim-run-{plan.sweep_id}",
                       writer=_PartWriter(out_dir), run_fn=run_fn, window=window or 2 * session.n_workers,
-                      on_batch=on_batch)
+                      on_batch=on_batch, record=spec.record, bag_dir=bag_dir)
             phases["runs"] = time.perf_counter() - t0
     except BaseException:
         session.close()
@@ -656,10 +670,12 @@ def run_sweep(
 
 def run_tasks(client, runs: Iterable[tuple[int, Any]], *, key_prefix: str, writer: _PartWriter,
               run_fn: Callable | None, window: int,
-              on_batch: Callable[[list[dict[str, Any]]], None] | None = None) -> list[dict[str, Any]]:
+              on_batch: Callable[[list[dict[str, Any]]], None] | None = None,
+              record: str = "none", bag_dir: Path | None = None) -> list[dict[str, Any]]:
     """Fly ``runs`` (run_id, FlyConfig) as Dask tasks (:func:`execute_run`), ``window`` in flight at once
     (``runs`` is read as tasks are submitted); write each batch of finished runs as a part (``writer``)
-    and pass it to ``on_batch``. Returns every record, in the order they finished."""
+    and pass it to ``on_batch``. ``record`` ("none", "failures", "all") with ``bag_dir``: the ROS 2 bag
+    of each recorded run as ``bag_dir/run-<run_id>.mcap``. Returns every record, in the order they finished."""
     from distributed import as_completed
     from distributed.client import FutureCancelledError
     from distributed.scheduler import KilledWorker
@@ -675,6 +691,8 @@ def run_tasks(client, runs: Iterable[tuple[int, Any]], *, key_prefix: str, write
             return False
         run_id, config = item
         payload = {"run_id": int(run_id), "config": config, "run_fn": run_fn}
+        if record != "none" and bag_dir is not None:
+            payload.update(bag=str(bag_path(bag_dir, run_id)), record=record)
         future = client.submit(execute_run, payload, key=f"{key_prefix}-{run_id}", pure=False)
         keys[future.key] = int(run_id)
         ac.add(future)

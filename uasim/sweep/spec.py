@@ -64,7 +64,8 @@ __all__ = [
 
 DESIGNS = ("full-factorial", "latin-hypercube", "sobol")
 HOLDS = ("none", "forest", "noise")
-SWEEP_KEYS = ("name", "root_seed", "replicates", "design", "samples", "hold", "max_retries", "base", "factors")
+SWEEP_KEYS = ("name", "root_seed", "replicates", "design", "samples", "hold", "max_retries", "record", "base",
+              "factors")
 BASE_KEYS = ("scene", "mission", "aircraft", "sensors", "forest", "sim", "guidance", "sensor_overrides",
              "aircraft_overrides", "mission_overrides", "feasibility")
 FACTOR_KEYS = ("path", "levels", "range", "scale")
@@ -117,11 +118,13 @@ class SweepSpec:
     factors: tuple[Factor, ...]
     max_retries: int = 2
     source: str = "sweep"
+    record: str = "none"
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data for sweep.json (the file's meaning, not its formatting)."""
         return {"name": self.name, "root_seed": self.root_seed, "replicates": self.replicates,
                 "design": self.design, "samples": self.samples, "hold": self.hold, "max_retries": self.max_retries,
+                "record": self.record,
                 "base": _jsonable(self.base), "factors": [f.to_dict() for f in self.factors]}
 
 
@@ -183,6 +186,12 @@ def sweep_from_mapping(data: Mapping[str, Any], *, source: str = "sweep", base_d
     if hold not in HOLDS:
         raise InputError(f"unknown hold {hold!r} in {source}; choose one of: {', '.join(HOLDS)}")
     max_retries = read_int(source, "max_retries", data.get("max_retries", 2), 0, 10)
+    from uasim.ros import RECORD_MODES
+
+    record = data.get("record", "none")
+    if record not in RECORD_MODES:
+        raise InputError(f"unknown record {record!r} in {source}; choose one of: {', '.join(RECORD_MODES)} "
+                         "(ROS 2 bags of no run, of the runs that did not complete, of every run)")
     samples = data.get("samples")
     if design == "full-factorial":
         if samples is not None:
@@ -198,7 +207,8 @@ def sweep_from_mapping(data: Mapping[str, Any], *, source: str = "sweep", base_d
                              f"need one), got {samples}; use {lo} or {2 * lo}")
     base, factors = read_flights(data, source=source, base_dir=base_dir, design=design)
     spec = SweepSpec(name=name, root_seed=root_seed, replicates=replicates, design=design, samples=samples,
-                     hold=hold, base=base, factors=tuple(factors), max_retries=max_retries, source=source)
+                     hold=hold, base=base, factors=tuple(factors), max_retries=max_retries, source=source,
+                     record=record)
     if hold == "forest" and base.get("scene") is not None and "scene" not in [f.path for f in factors]:
         raise InputError(f"hold = \"forest\" in {source} needs a generated forest, but [base] flies a scene file")
     return spec
