@@ -17,7 +17,8 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-MODULES = ("bench_forest", "bench_scenes", "bench_lidar", "bench_camera", "bench_mission", "bench_sweep", "bench_search")
+MODULES = ("bench_forest", "bench_scenes", "bench_lidar", "bench_camera", "bench_mission", "bench_sweep", "bench_search",
+           "bench_rosbag")
 
 
 def _machine() -> str:

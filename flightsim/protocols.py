@@ -89,15 +89,16 @@ class FlightMonitor(Protocol):
 
     ``scanned(index, t_s, world_from_body, scan)``: range sensor ``index`` returned ``scan`` (a
     :class:`RangeScan`) at ``t_s`` s from the pose ``world_from_body`` (4, 4) it was taken at.
-    ``ticked(t_s, grid)``: once per simulated second (t = 0, 1, 2, ... s), with the vehicle's
-    :class:`~uasim.flightsim.mapping.OccupancyGrid` as it is then (read it, never change it).
+    ``ticked(t_s, position_m, grid)``: once per simulated second (t = 0, 1, 2, ... s), with the
+    vehicle's position (x, y, z) and its :class:`~uasim.flightsim.mapping.OccupancyGrid` as it is
+    then (read it, never change it).
     ``decided(t_s, plan_xy_m, waypoints_reached)``: the avoidance decided; ``plan_xy_m`` (K, 2) is the
     path it predicts (metres, world) while it overrides the guidance, empty (0, 2) while it does not.
     """
 
     def scanned(self, index: int, t_s: float, world_from_body: np.ndarray, scan: RangeScan) -> None: ...
 
-    def ticked(self, t_s: float, grid) -> None: ...
+    def ticked(self, t_s: float, position_m: tuple[float, float, float], grid) -> None: ...
 
     def decided(self, t_s: float, plan_xy_m: np.ndarray, waypoints_reached: int) -> None: ...
 

@@ -452,7 +452,7 @@ def simulate(
                     hits.append(scan.endpoints_w[scan.hit])
                     hit_times.append((t, len(hits[-1])))
         if tick_every and step % tick_every == 0:
-            monitor.ticked(t, grid)
+            monitor.ticked(t, (x, y, z), grid)
         # Ground velocity for the guidance (air velocity plus wind).
         cos_g = math.cos(gamma)
         vg_x = v_air * cos_g * math.cos(psi) + wind_w[0]

@@ -701,7 +701,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase, *, reco
     if record:
         from uasim.ros.record import flight_recorder
 
-        recorder = flight_recorder(range_sensors)
+        recorder = flight_recorder(range_sensors, config.sim_config.map_resolution_m)
     flown = phase("flying", 1.0)
 
     def report(fraction: float) -> None:

@@ -38,8 +38,8 @@ def flight(tmp_path_factory):
 
     original = record.flight_recorder
 
-    def capturing(range_sensors):
-        recorder = original(range_sensors)
+    def capturing(range_sensors, map_resolution_m):
+        recorder = original(range_sensors, map_resolution_m)
         scanned = recorder.scanned
 
         def keep(index, t_s, world_from_body, scan):
@@ -311,3 +311,46 @@ def test_sweep_task_writes_the_bag_of_a_failed_run(tmp_path):
     assert row["outcome"] == "timeout" and row["error"] == ""
     assert bag.name == "run-000007.mcap" and bag.is_file()
     assert len(_messages(bag)["/uav/odom"]) == 21
+
+
+def test_batched_messages_are_rosbags_own_serialisation(flight):
+    from rosbags.highlevel import AnyReader
+
+    from uasim.ros.bag import typestore
+
+    _, tmp = flight
+    store = typestore()
+    batched = {"/clock", "/tf", "/uav/odom", "/uav/battery", "/uav/power", "/uav/imu/mems-imu", "/uav/gnss/gnss-m8n"}
+    with AnyReader([tmp / "flight"]) as reader:
+        seen = set()
+        for connection, _, raw in reader.messages(connections=[c for c in reader.connections if c.topic in batched]):
+            if connection.topic in seen:
+                continue
+            seen.add(connection.topic)
+            message = store.deserialize_cdr(raw, connection.msgtype)
+            assert bytes(store.serialize_cdr(message, connection.msgtype)) == bytes(raw), connection.topic
+    assert seen == batched
+
+
+def test_map_snapshots_hold_every_observed_cell():
+    from uasim.flightsim.mapping import OccupancyGrid
+    from uasim.flightsim.protocols import RangeScan
+    from uasim.ros.flight import FlightRecorder
+
+    grid = OccupancyGrid((-100.0, -100.0, 100.0, 100.0), 0.5)
+    angles = np.linspace(0.0, 2 * np.pi, 90, endpoint=False)
+    ends = np.column_stack([20 + 15 * np.cos(angles), 10 + 15 * np.sin(angles), np.full(90, 5.0)])
+    recorder = FlightRecorder([None], reach_m=15.0)
+    for k, origin in enumerate([(20.0, 10.0), (-50.0, -40.0), (-45.0, -30.0)]):  # one scan a second, then a tick
+        ends = np.column_stack([origin[0] + 15 * np.cos(angles), origin[1] + 15 * np.sin(angles), np.full(90, 5.0)])
+        grid.update(RangeScan(origin_w=(*origin, 5.0), endpoints_w=ends, hit=np.arange(90) % (2 + k) == 0))
+        recorder.ticked(float(k), (*origin, 5.0), grid)
+        snap = recorder.maps[-1][1]
+        full = np.full((grid.ny, grid.nx), -1, np.int16)
+        h, w = snap["data"].shape
+        full[snap["iy0"]: snap["iy0"] + h, snap["ix0"]: snap["ix0"] + w] = snap["data"]
+        log = grid.log_odds
+        assert np.array_equal(full == -1, log == 0)
+        expected = np.rint(100.0 / (1.0 + np.exp(-log[log != 0].astype(float))))
+        assert np.array_equal(full[log != 0], expected)
+        assert full.max() > 50 and full[full >= 0].min() < 50  # occupied and free cells

@@ -8,7 +8,7 @@ Topics (stamps: :data:`uasim.ros.bag.EPOCH_NS` + simulation time; frames: :mod:`
   ``<name>_link`` from its mount pose, plus ``<camera>_link`` -> ``<camera>_optical``;
 - ``/uav/odom`` (nav_msgs/Odometry, the true pose; twist in ``base_link``), ``/uav/battery``
   (sensor_msgs/BatteryState) and ``/uav/power`` (diagnostic_msgs/DiagnosticArray: energy, energy used,
-  total, propulsion and sensor power, exact decimal strings) at the log rate;
+  total, propulsion and sensor power as 17-digit decimals that read back exactly) at the log rate;
 - ``/uav/imu/<name>`` (sensor_msgs/Imu) and ``/uav/gnss/<name>`` (sensor_msgs/NavSatFix) from the
   navigation sensors' logged measurements; the GNSS ENU positions become latitude, longitude and
   ellipsoidal height about the mission's ``origin_lat_deg``/``origin_lon_deg`` and the site altitude
@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from uasim.ros.bag import BagWriter, stamp_ns
+from uasim.ros.cdr import CdrBatch
 from uasim.ros.messages import (CLOUD_DTYPE, header, make, pointcloud2, pose, quaternions_xyzw, ros_time,
                                 transform_stamped)
 
@@ -69,16 +70,33 @@ class FlightRecorder:
     attributes), the map each second (cropped, int8) and each avoidance plan.
 
     ``lidars``: the :class:`SensorFrame` of each range sensor, in ``simulate``'s order (None for one
-    that writes the map itself, the oracle).
+    that writes the map itself, the oracle); ``reach_m``: the farthest any of them writes the map (m).
     """
 
-    def __init__(self, lidars: Sequence[SensorFrame | None]):
+    def __init__(self, lidars: Sequence[SensorFrame | None], *, reach_m: float):
         self.lidars = list(lidars)
+        self.reach_m = float(reach_m)
         self.scans: list[list[tuple[float, np.ndarray]]] = [[] for _ in self.lidars]
         self.maps: list[tuple[float, dict]] = []
         self.plans: list[tuple[float, np.ndarray, int]] = []
+        # The map as occupancy percent (-1 unknown), brought up to date each tick where it can have
+        # changed: within the sensors' reach of where the vehicle was since the last tick.
+        self._occupancy: np.ndarray | None = None
+        self._observed = np.array([np.iinfo(np.int64).max] * 2 + [-1, -1])  # cells seen: ix0, iy0, ix1, iy1
+        self._recent = np.array([np.inf, np.inf, -np.inf, -np.inf])  # (x, y) box since the last tick, m
+        self._last: np.ndarray | None = None
+        self._recent_step_m = 0.0
+
+    def _moved(self, xy) -> None:
+        xy = np.asarray(xy, float)[:2]
+        if self._last is not None:  # the way between two reports lies within their distance of both
+            self._recent_step_m = max(self._recent_step_m, float(np.hypot(*(xy - self._last))))
+            self._recent = np.r_[np.minimum(self._recent[:2], self._last), np.maximum(self._recent[2:], self._last)]
+        self._last = xy
+        self._recent = np.r_[np.minimum(self._recent[:2], xy), np.maximum(self._recent[2:], xy)]
 
     def scanned(self, index: int, t_s: float, world_from_body: np.ndarray, scan) -> None:
+        self._moved(world_from_body[:2, 3])
         frame = self.lidars[index]
         if frame is None:
             return
@@ -86,17 +104,29 @@ class FlightRecorder:
         pts_s = (scan.hits_w - w_from_s[:3, 3]) @ w_from_s[:3, :3]
         self.scans[index].append((float(t_s), cloud_points(pts_s, scan.attributes)))
 
-    def ticked(self, t_s: float, grid) -> None:
-        log = grid.log_odds
-        rows = np.flatnonzero(log.any(axis=1))
-        if rows.size == 0:
+    def ticked(self, t_s: float, position_m, grid) -> None:
+        self._moved(position_m)
+        if self._occupancy is None:
+            self._occupancy = np.full((grid.ny, grid.nx), -1, np.int8)
+        res, pad = grid.resolution_m, self.reach_m + self._recent_step_m + 2.0 * grid.resolution_m
+        box = self._recent
+        ix0, ix1 = (int(np.clip(np.floor((v - grid.xmin_m) / res), 0, grid.nx)) for v in (box[0] - pad, box[2] + pad + res))
+        iy0, iy1 = (int(np.clip(np.floor((v - grid.ymin_m) / res), 0, grid.ny)) for v in (box[1] - pad, box[3] + pad + res))
+        self._recent, self._recent_step_m = np.array([np.inf, np.inf, -np.inf, -np.inf]), 0.0
+        log = grid.log_odds[iy0:iy1, ix0:ix1]
+        percent = np.rint(np.float32(100.0) / (np.float32(1.0) + np.exp(-log)))
+        self._occupancy[iy0:iy1, ix0:ix1] = np.where(log == 0.0, np.float32(-1.0), percent).astype(np.int8)
+        rows, cols = np.flatnonzero(log.any(axis=1)), np.flatnonzero(log.any(axis=0))
+        if rows.size:
+            seen = self._observed
+            self._observed = np.array([min(seen[0], ix0 + cols[0]), min(seen[1], iy0 + rows[0]),
+                                       max(seen[2], ix0 + cols[-1] + 1), max(seen[3], iy0 + rows[-1] + 1)])
+        x0, y0, x1, y1 = (int(v) for v in self._observed)
+        if x1 < 0:
             self.maps.append((float(t_s), {"grid": grid, "empty": True}))
             return
-        cols = np.flatnonzero(log[rows[0]: rows[-1] + 1].any(axis=0))
-        crop = log[rows[0]: rows[-1] + 1, cols[0]: cols[-1] + 1]
-        occupancy = np.where(crop == 0.0, -1, np.rint(100.0 / (1.0 + np.exp(-crop.astype(np.float64))))).astype(np.int8)
-        self.maps.append((float(t_s), {"grid": grid, "empty": False, "ix0": int(cols[0]), "iy0": int(rows[0]),
-                                       "data": occupancy}))
+        self.maps.append((float(t_s), {"grid": grid, "empty": False, "ix0": x0, "iy0": y0,
+                                       "data": self._occupancy[y0:y1, x0:x1].copy()}))
 
     def decided(self, t_s: float, plan_xy_m: np.ndarray, waypoints_reached: int) -> None:
         self.plans.append((float(t_s), np.array(plan_xy_m, dtype=float).reshape(-1, 2), int(waypoints_reached)))
@@ -132,13 +162,22 @@ def write_motion(bag: BagWriter, times_s: np.ndarray, world_from_body: np.ndarra
     """``/clock`` and ``/tf`` (``odom`` -> ``base_link``) at each of ``times_s`` (s) from the poses (T, 4, 4)."""
     bag.topic("/clock", "rosgraph_msgs/msg/Clock")
     bag.topic("/tf", "tf2_msgs/msg/TFMessage")
-    types = bag.types
     poses = np.asarray(world_from_body, float).reshape(-1, 4, 4)
-    quats = quaternions_xyzw(poses[:, :3, :3]) if len(poses) else np.zeros((0, 4))
-    for k, ns in enumerate(np.atleast_1d(stamp_ns(times_s)).tolist()):
-        bag.write("/clock", ns, types["rosgraph_msgs/msg/Clock"](clock=ros_time(ns)))
-        bag.write("/tf", ns, types["tf2_msgs/msg/TFMessage"](
-            transforms=[transform_stamped(ns, "odom", "base_link", poses[k, :3, 3], quats[k])]))
+    stamps = np.atleast_1d(stamp_ns(np.asarray(times_s, float)))
+    n = len(stamps)
+    if n == 0:
+        return
+    quats = quaternions_xyzw(poses[:, :3, :3])
+    clock = CdrBatch(n).scalar(np.int32, stamps // 1_000_000_000).scalar(np.uint32, stamps % 1_000_000_000)
+    tf = (CdrBatch(n).scalar(np.uint32, 1).stamp(stamps, "odom").string("base_link")
+          .array(np.float64, poses[:, :3, 3]).array(np.float64, quats))
+    _write_batch(bag, "/clock", stamps, clock)
+    _write_batch(bag, "/tf", stamps, tf)
+
+
+def _write_batch(bag: BagWriter, topic: str, stamps: np.ndarray, batch: CdrBatch) -> None:
+    for ns, data in zip(stamps.tolist(), batch.messages()):
+        bag.write_cdr(topic, ns, data)
 
 
 def _vector(types, xyz):
@@ -150,56 +189,66 @@ def _write_state(bag: BagWriter, traj: Mapping[str, np.ndarray], battery_j: floa
     from uasim.flightsim.atmosphere import G0_MPS2
     from uasim.flightsim.navsensors import body_rates_and_specific_force
 
-    types = bag.types
     for name, msgtype in (("/uav/odom", "nav_msgs/msg/Odometry"), ("/uav/battery", "sensor_msgs/msg/BatteryState"),
                           ("/uav/power", "diagnostic_msgs/msg/DiagnosticArray")):
         bag.topic(name, msgtype)
     t = np.asarray(traj["t_s"], float)
     poses, quats = _body_poses(traj)
     write_motion(bag, t, poses)
-    if len(t) == 0:
+    n = len(t)
+    if n == 0:
         return
     stamps = stamp_ns(t)
     psi, phi, gamma, v = (np.asarray(traj[k], float) for k in ("psi_rad", "phi_rad", "gamma_rad", "v_mps"))
     dt = np.diff(t, prepend=t[0])
-    dphi = np.where(dt > 0, np.diff(phi, prepend=phi[0]) / np.where(dt > 0, dt, 1.0), 0.0)
-    dgamma = np.where(dt > 0, np.diff(gamma, prepend=gamma[0]) / np.where(dt > 0, dt, 1.0), 0.0)
-    energy0 = float(traj["energy_j"][0])
+    safe_dt = np.where(dt > 0, dt, 1.0)
+    dphi = np.where(dt > 0, np.diff(phi, prepend=phi[0]) / safe_dt, 0.0)
+    dgamma = np.where(dt > 0, np.diff(gamma, prepend=gamma[0]) / safe_dt, 0.0)
+    rates_b = np.array([body_rates_and_specific_force(
+        float(psi[k]), float(phi[k]), float(gamma[k]), float(v[k]), psi_dot_rad_s=G0_MPS2 * math.tan(float(phi[k])) / float(v[k]),
+        phi_dot_rad_s=float(dphi[k]), gamma_dot_rad_s=float(dgamma[k]))[1] for k in range(n)]).reshape(n, 3)
+    position = np.column_stack([traj["x_m"], traj["y_m"], traj["z_m"]])
+    linear_b = np.column_stack([v, np.zeros(n), np.zeros(n)])
+    zeros36 = np.zeros(36)
+    odom = (CdrBatch(n).stamp(stamps, "odom").string("base_link")
+            .array(np.float64, position).array(np.float64, quats).array(np.float64, zeros36)
+            .array(np.float64, linear_b).array(np.float64, rates_b).array(np.float64, zeros36))
+    _write_batch(bag, "/uav/odom", stamps, odom)
+
+    energy = np.asarray(traj["energy_j"], float)
+    power = np.asarray(traj["power_w"], float)
+    sensor_power = np.asarray(traj["sensor_power_w"], float)
     volts = NOMINAL_PACK_VOLTAGE_V
     capacity_ah = battery_j / (volts * 3600.0)
-    zero6 = np.zeros(36)
-    for k in range(len(t)):
-        ns = int(stamps[k])
-        pos = (traj["x_m"][k], traj["y_m"][k], traj["z_m"][k])
-        _, w_b = body_rates_and_specific_force(float(psi[k]), float(phi[k]), float(gamma[k]), float(v[k]),
-                                               psi_dot_rad_s=G0_MPS2 * math.tan(float(phi[k])) / float(v[k]),
-                                               phi_dot_rad_s=float(dphi[k]), gamma_dot_rad_s=float(dgamma[k]))
-        bag.write("/uav/odom", ns, types["nav_msgs/msg/Odometry"](
-            header=header(ns, "odom"), child_frame_id="base_link",
-            pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=pose(pos, quats[k]), covariance=zero6),
-            twist=types["geometry_msgs/msg/TwistWithCovariance"](
-                twist=types["geometry_msgs/msg/Twist"](linear=_vector(types, (v[k], 0.0, 0.0)), angular=_vector(types, w_b)),
-                covariance=zero6)))
-        energy, power, sensor_power = float(traj["energy_j"][k]), float(traj["power_w"][k]), float(traj["sensor_power_w"][k])
-        bag.write("/uav/battery", ns, make(
-            "sensor_msgs/msg/BatteryState", header=header(ns, "base_link"), voltage=volts,
-            temperature=math.nan, current=-power / volts, charge=energy / (volts * 3600.0), capacity=capacity_ah,
-            design_capacity=capacity_ah, percentage=energy / battery_j if battery_j > 0 else math.nan,
-            power_supply_status=2, power_supply_health=1, power_supply_technology=3, present=True,
-            location="uav"))
-        values = {"energy_j": energy, "energy_used_j": energy0 - energy, "power_w": power,
-                  "propulsion_power_w": power - sensor_power, "sensor_power_w": sensor_power}
-        bag.write("/uav/power", ns, types["diagnostic_msgs/msg/DiagnosticArray"](
-            header=header(ns, "base_link"), status=[types["diagnostic_msgs/msg/DiagnosticStatus"](
-                level=0, name="uav/power", message="", hardware_id="battery",
-                values=[types["diagnostic_msgs/msg/KeyValue"](key=key, value=repr(val)) for key, val in values.items()])]))
+    battery = (CdrBatch(n).stamp(stamps, "base_link")
+               .scalar(np.float32, volts).scalar(np.float32, math.nan).scalar(np.float32, -power / volts)
+               .scalar(np.float32, energy / (volts * 3600.0)).scalar(np.float32, capacity_ah)
+               .scalar(np.float32, capacity_ah)
+               .scalar(np.float32, energy / battery_j if battery_j > 0 else math.nan)
+               .scalar(np.uint8, 2).scalar(np.uint8, 1).scalar(np.uint8, 3).scalar(np.uint8, 1)  # discharging, good, LiPo, present
+               .empty_sequence().empty_sequence().string("uav").string(""))
+    _write_batch(bag, "/uav/battery", stamps, battery)
+    columns = {"energy_j": energy, "energy_used_j": energy[0] - energy, "power_w": power,
+               "propulsion_power_w": power - sensor_power, "sensor_power_w": sensor_power}
+    diagnostics = (CdrBatch(n).stamp(stamps, "base_link").scalar(np.uint32, 1)  # one DiagnosticStatus
+                   .scalar(np.uint8, 0).string("uav/power").string("").string("battery").scalar(np.uint32, len(columns)))
+    for key, col in columns.items():
+        diagnostics.string(key).strings(_exact_decimals(col))
+    _write_batch(bag, "/uav/power", stamps, diagnostics)
+
+
+def _exact_decimals(values: np.ndarray) -> np.ndarray:
+    """Each float64 as text that reads back exactly (17 significant digits, sign first), all of one width
+    (padded on the left with spaces where an exponent or a non-finite value is shorter or longer)."""
+    texts = np.char.mod("%+.16e", np.asarray(values, float))
+    width = max((len(t) for t in texts.tolist()), default=1)
+    return np.char.encode(np.char.rjust(texts, width), "ascii")
 
 
 def _write_nav(bag: BagWriter, nav_log: Mapping[str, Mapping[str, np.ndarray]], nav_configs: Mapping[str, Any],
                origin_lla: tuple[float, float, float]) -> None:
     import pymap3d
 
-    types = bag.types
     for name, log in nav_log.items():
         cfg = nav_configs.get(name)
         stamps = stamp_ns(np.asarray(log["t_s"], float))
@@ -210,13 +259,12 @@ def _write_nav(bag: BagWriter, nav_log: Mapping[str, Mapping[str, np.ndarray]], 
             accel_var = (cfg.accel_white_std_mps2 ** 2) if cfg is not None else 0.0
             orient_cov = np.zeros(9)
             orient_cov[0] = -1.0  # no orientation estimate (REP 145)
-            for k, ns in enumerate(stamps.tolist()):
-                bag.write(topic, ns, types["sensor_msgs/msg/Imu"](
-                    header=header(ns, f"{name}_link"), orientation=types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-                    orientation_covariance=orient_cov, angular_velocity=_vector(types, log["gyro_b_rad_s"][k]),
-                    angular_velocity_covariance=np.diag([gyro_var] * 3).reshape(-1),
-                    linear_acceleration=_vector(types, log["accel_b_mps2"][k]),
-                    linear_acceleration_covariance=np.diag([accel_var] * 3).reshape(-1)))
+            imu = (CdrBatch(len(stamps)).stamp(stamps, f"{name}_link").array(np.float64, (0.0, 0.0, 0.0, 1.0))
+                   .array(np.float64, orient_cov).array(np.float64, np.asarray(log["gyro_b_rad_s"], float).reshape(-1, 3))
+                   .array(np.float64, np.diag([gyro_var] * 3).reshape(-1))
+                   .array(np.float64, np.asarray(log["accel_b_mps2"], float).reshape(-1, 3))
+                   .array(np.float64, np.diag([accel_var] * 3).reshape(-1)))
+            _write_batch(bag, topic, stamps, imu)
         else:
             topic = f"/uav/gnss/{name}"
             bag.topic(topic, "sensor_msgs/msg/NavSatFix")
@@ -226,11 +274,10 @@ def _write_nav(bag: BagWriter, nav_log: Mapping[str, Mapping[str, np.ndarray]], 
             h_var = cfg.horizontal_stddev_m ** 2 if cfg is not None else 0.0
             v_var = cfg.vertical_stddev_m ** 2 if cfg is not None else 0.0
             cov = np.diag([h_var, h_var, v_var]).reshape(-1)
-            status = types["sensor_msgs/msg/NavSatStatus"](status=0, service=1)
-            for k, ns in enumerate(stamps.tolist()):
-                bag.write(topic, ns, types["sensor_msgs/msg/NavSatFix"](
-                    header=header(ns, f"{name}_link"), status=status, latitude=float(lat[k]), longitude=float(lon[k]),
-                    altitude=float(alt[k]), position_covariance=cov, position_covariance_type=2))
+            fix = (CdrBatch(len(stamps)).stamp(stamps, f"{name}_link").scalar(np.int8, 0).scalar(np.uint16, 1)  # fix, GPS
+                   .scalar(np.float64, lat).scalar(np.float64, lon).scalar(np.float64, alt).array(np.float64, cov)
+                   .scalar(np.uint8, 2))  # COVARIANCE_TYPE_DIAGONAL_KNOWN
+            _write_batch(bag, topic, stamps, fix)
 
 
 def _laser_scan(types, ns: int, frame: SensorFrame, points: np.ndarray):

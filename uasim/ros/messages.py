@@ -39,16 +39,14 @@ def _default(field_type):
 
 
 @lru_cache(maxsize=None)
-def _fields(msgtype: str) -> tuple:
-    return tuple(typestore().fielddefs[msgtype][1])
+def _defaults(msgtype: str) -> dict[str, Any]:
+    """Every field's ROS default, made once per type and shared (messages are built, never changed)."""
+    return {name: _default(field_type) for name, field_type in typestore().fielddefs[msgtype][1]}
 
 
 def make(msgtype: str, **values: Any):
     """A ``msgtype`` message with ``values``; every field not given takes its ROS default (0, "", empty)."""
-    for name, field_type in _fields(msgtype):
-        if name not in values:
-            values[name] = _default(field_type)
-    return typestore().types[msgtype](**values)
+    return typestore().types[msgtype](**{**_defaults(msgtype), **values})
 
 
 def ros_time(t_ns: int):

@@ -34,12 +34,15 @@ def sensor_frames(configs: Sequence[Any]) -> list[SensorFrame]:
     return frames
 
 
-def flight_recorder(range_sensors: Sequence[Any]) -> FlightRecorder:
-    """A recorder for ``simulate``'s range sensors (LIDARs in a scene; others are not recorded)."""
+def flight_recorder(range_sensors: Sequence[Any], map_resolution_m: float) -> FlightRecorder:
+    """A recorder for ``simulate``'s range sensors (LIDARs in a scene; others write the map only)."""
     from uasim.scenes.lidar import LidarRangeSensor
 
+    reach = [float(s.map_reach_m(map_resolution_m)) if callable(getattr(s, "map_reach_m", None))
+             else float(s.range_max_m) for s in range_sensors]
     return FlightRecorder([SensorFrame(s.name, "lidar", s.config.body_from_sensor(), s.config)
-                           if isinstance(s, LidarRangeSensor) else None for s in range_sensors])
+                           if isinstance(s, LidarRangeSensor) else None for s in range_sensors],
+                          reach_m=max(reach, default=0.0))
 
 
 def _config_metadata(config) -> dict[str, Any]:
