@@ -354,3 +354,15 @@ def test_map_snapshots_hold_every_observed_cell():
         expected = np.rint(100.0 / (1.0 + np.exp(-log[log != 0].astype(float))))
         assert np.array_equal(full[log != 0], expected)
         assert full.max() > 50 and full[full >= 0].min() < 50  # occupied and free cells
+
+
+def test_foxglove_layout_names_topics_the_default_suite_records(flight):
+    layout = json.loads((Path(__file__).parents[2] / "examples" / "foxglove-uasim.json").read_text())
+    text = json.dumps(layout["configById"])
+    import re
+
+    named = {m.split(".")[0] for m in re.findall(r'"(/(?:uav|forest)/[A-Za-z0-9_./-]+)"', text)}
+    _, tmp = flight
+    recorded = set(_messages(tmp / "flight"))
+    assert named and named <= recorded, named - recorded
+    assert {"3D", "Image", "Plot"} <= {key.split("!")[0] for key in layout["configById"]}
