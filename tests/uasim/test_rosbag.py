@@ -366,3 +366,23 @@ def test_foxglove_layout_names_topics_the_default_suite_records(flight):
     recorded = set(_messages(tmp / "flight"))
     assert named and named <= recorded, named - recorded
     assert {"3D", "Image", "Plot"} <= {key.split("!")[0] for key in layout["configById"]}
+
+
+def test_fly_and_render_cli_write_bags(run_cli, flight, tmp_path):
+    run, tmp = flight
+    mission = tmp_path / "short.toml"
+    mission.write_text("waypoints = [[60.0, -60.0, 10.0]]\nstart_m = [0.0, 0.0, 10.0]\nmax_duration_s = 2.0\n")
+    result = run_cli("fly", "--mission", mission, "--sensor", "generic-2d", "-o", tmp_path / "report",
+                     "--bag", tmp_path / "fly.mcap", "--quiet")
+    assert result.code == 0, result.err
+    assert f"bag                {tmp_path / 'fly.mcap'}" in result.out
+    assert len(_messages(tmp_path / "fly.mcap")["/uav/lidar/generic-2d/points"]) == 21
+
+    scene = tmp_path / "forest.usdc"
+    scene.write_bytes(run.forest_usd)
+    result = run_cli("render", scene, "--trajectory", tmp / "report" / "trajectory.csv", "--rate", "2",
+                     "--sensor", "generic-2d", "-o", tmp_path / "frames", "--bag", tmp_path / "render", "--quiet")
+    assert result.code == 0, result.err
+    msgs = _messages(tmp_path / "render")
+    assert len(msgs["/uav/lidar/generic-2d/points"]) == len(list((tmp_path / "frames" / "generic-2d").iterdir())) == 13
+    assert len(msgs["/forest/trees"][0][1].markers) == 2 * len(run.tree_table)

@@ -91,7 +91,8 @@ def _tree_table(scene_path):
 
     if Path(scene_path).suffix.lower() not in (".usd", ".usda", ".usdc", ".usdz"):
         return None
-    if not open_stage(scene_path).GetPrimAtPath("/World/Forest"):
+    stage = open_stage(scene_path)  # held: a prim of a released stage reads as invalid
+    if not stage.GetPrimAtPath("/World/Forest"):
         return None
     return read_tree_table(scene_path)
 
