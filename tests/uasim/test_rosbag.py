@@ -320,12 +320,11 @@ def test_batched_messages_are_rosbags_own_serialisation(flight):
 
     _, tmp = flight
     store = typestore()
-    batched = {"/clock", "/tf", "/uav/odom", "/uav/battery", "/uav/power", "/uav/imu/mems-imu", "/uav/gnss/gnss-m8n"}
+    batched = {"/clock", "/tf", "/uav/odom", "/uav/battery", "/uav/power", "/uav/imu/mems-imu", "/uav/gnss/gnss-m8n",
+               "/uav/lidar/generic-2d/points", "/uav/lidar/generic-2d/scan", "/forest/trees"}
     with AnyReader([tmp / "flight"]) as reader:
         seen = set()
         for connection, _, raw in reader.messages(connections=[c for c in reader.connections if c.topic in batched]):
-            if connection.topic in seen:
-                continue
             seen.add(connection.topic)
             message = store.deserialize_cdr(raw, connection.msgtype)
             assert bytes(store.serialize_cdr(message, connection.msgtype)) == bytes(raw), connection.topic

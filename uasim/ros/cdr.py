@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CdrBatch"]
+__all__ = ["CdrBatch", "sequence_cdr"]
 
 _HEADER = np.array([0, 1, 0, 0], np.uint8)  # CDR, little endian
 
@@ -25,13 +25,19 @@ class CdrBatch:
     same string in every message; ``empty_sequence()``: a sequence of length 0.
     """
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, *, origin: int = 0) -> None:
         self.n = int(n)
+        self._origin = int(origin)  # where the first field lies in the payload (for nested sequences)
         self._pos = 0
         self._parts: list[tuple[int, np.ndarray]] = []  # (offset in the payload, (n, size) uint8 columns)
 
     def _align(self, size: int) -> None:
-        self._pos += (-self._pos) % size
+        self._pos += (-(self._origin + self._pos)) % size
+
+    def offset(self, size: int) -> int:
+        """Where (in the payload, after the 4-byte header) the next field of ``size`` bytes will start."""
+        self._align(size)
+        return self._pos
 
     def _put(self, dtype, values, count: int) -> None:
         dtype = np.dtype(dtype).newbyteorder("<")
@@ -76,10 +82,29 @@ class CdrBatch:
         t_ns = np.asarray(t_ns, np.int64)
         return self.scalar(np.int32, t_ns // 1_000_000_000).scalar(np.uint32, t_ns % 1_000_000_000).string(frame_id)
 
+    def rows(self) -> np.ndarray:
+        """(n, size) uint8: each message's fields, without the encapsulation header (an element of a
+        sequence that starts at ``origin`` in its message's payload)."""
+        out = np.zeros((self.n, self._pos), np.uint8)
+        for offset, cols in self._parts:
+            out[:, offset: offset + cols.shape[1]] = cols
+        return out
+
     def messages(self) -> list[bytes]:
         """The ``n`` serialised messages (encapsulation header included)."""
-        out = np.zeros((self.n, 4 + self._pos), np.uint8)
-        out[:, :4] = _HEADER
-        for offset, cols in self._parts:
-            out[:, 4 + offset: 4 + offset + cols.shape[1]] = cols
-        return [row.tobytes() for row in out]
+        head = _HEADER.tobytes()
+        return [head + row.tobytes() for row in self.rows()]
+
+
+def sequence_cdr(element_rows) -> bytes:
+    """The payload of a message that is one sequence of structs (a MarkerArray): the count, then each
+    element at its 4-byte alignment. ``element_rows(origin)`` gives the elements' bytes (uint8 rows)
+    laid out as if each began at ``origin`` (0 or 4 modulo 8, the two layouts 8-byte fields allow)."""
+    layouts = {origin: element_rows(origin) for origin in (0, 4)}
+    n = len(layouts[0])
+    out = bytearray(_HEADER.tobytes())
+    out += np.uint32(n).tobytes()
+    for k in range(n):
+        out += bytes((-(len(out) - 4)) % 4)
+        out += layouts[(len(out) - 4) % 8][k].tobytes()
+    return bytes(out)

@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 
 from uasim.ros.bag import BagWriter, stamp_ns
-from uasim.ros.cdr import CdrBatch
-from uasim.ros.messages import (CLOUD_DTYPE, header, make, pointcloud2, pose, quaternions_xyzw, ros_time,
+from uasim.ros.cdr import CdrBatch, sequence_cdr
+from uasim.ros.messages import (CLOUD_DTYPE, header, pointcloud2_cdr, pose, quaternions_xyzw, ros_time,
                                 transform_stamped)
 
 __all__ = ["NOMINAL_PACK_VOLTAGE_V", "FlightRecorder", "LidarTopics", "SensorFrame", "cloud_points", "json_metadata",
@@ -280,32 +280,28 @@ def _write_nav(bag: BagWriter, nav_log: Mapping[str, Mapping[str, np.ndarray]], 
             _write_batch(bag, topic, stamps, fix)
 
 
-def _laser_scan(types, ns: int, frame: SensorFrame, points: np.ndarray):
-    """sensor_msgs/LaserScan of a single-channel spinning LIDAR's scan: per azimuth the nearest return."""
-    cfg = frame.config
+def _nearest_returns(cfg, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per azimuth of a single-channel spinning LIDAR, the nearest return's range and intensity
+    (+inf and 0 where none), from a scan's points in the sensor frame."""
     n = cfg.azimuth_count
-    res = math.radians(cfg.horizontal_resolution_deg)
-    az0 = math.radians(float(cfg.azimuths_deg[0]))
     ranges = np.full(n, np.inf, np.float32)
     intensities = np.zeros(n, np.float32)
     if len(points):
+        res = math.radians(cfg.horizontal_resolution_deg)
         rng = np.sqrt(points["x"].astype(np.float64) ** 2 + points["y"] ** 2 + points["z"] ** 2)
         beam = np.rint(points["t"].astype(np.float64) * cfg.rate_hz * 2.0 * math.pi / res).astype(np.int64) % n
         order = np.lexsort((rng, beam))  # per beam, nearest first
         first = order[np.r_[True, beam[order][1:] != beam[order][:-1]]]
         ranges[beam[first]] = rng[first]
         intensities[beam[first]] = points["intensity"][first]
-    period = 1.0 / cfg.rate_hz
-    return types["sensor_msgs/msg/LaserScan"](
-        header=header(ns, frame.link), angle_min=az0, angle_max=az0 + (n - 1) * res, angle_increment=res,
-        time_increment=period * res / (2.0 * math.pi), scan_time=period, range_min=float(cfg.range_min_m),
-        range_max=float(cfg.range_max_m), ranges=ranges, intensities=intensities)
+    return ranges, intensities
 
 
 class LidarTopics:
     """The topics of one LIDAR (a :class:`SensorFrame`): ``/uav/lidar/<name>/points`` for every scan and,
-    for a single-channel spinning scanner, ``/uav/lidar/<name>/scan``; ``write(t_s, points)`` adds a scan
-    (a :data:`~uasim.ros.messages.CLOUD_DTYPE` array in the sensor frame)."""
+    for a single-channel spinning scanner, ``/uav/lidar/<name>/scan`` (sensor_msgs/LaserScan: per
+    azimuth the nearest return, +inf where none). ``write(times_s, scans)`` adds scans, each a
+    :data:`~uasim.ros.messages.CLOUD_DTYPE` array in the sensor frame."""
 
     def __init__(self, bag: BagWriter, frame: SensorFrame) -> None:
         self.bag, self.frame = bag, frame
@@ -317,11 +313,25 @@ class LidarTopics:
         if self.single:
             bag.topic(self.scan_topic, "sensor_msgs/msg/LaserScan")
 
-    def write(self, t_s: float, points: np.ndarray) -> None:
-        ns = stamp_ns(t_s)
-        self.bag.write(self.points_topic, ns, pointcloud2(ns, self.frame.link, points))
-        if self.single:
-            self.bag.write(self.scan_topic, ns, _laser_scan(self.bag.types, ns, self.frame, points))
+    def write(self, times_s: Sequence[float], scans: Sequence[np.ndarray]) -> None:
+        stamps = np.atleast_1d(stamp_ns(np.asarray(times_s, float)))
+        for ns, points in zip(stamps.tolist(), scans):
+            self.bag.write_cdr(self.points_topic, ns, pointcloud2_cdr(ns, self.frame.link, points))
+        if not self.single or len(stamps) == 0:
+            return
+        cfg = self.frame.config
+        nearest = [_nearest_returns(cfg, points) for points in scans]
+        res = math.radians(cfg.horizontal_resolution_deg)
+        az0 = math.radians(float(cfg.azimuths_deg[0]))
+        period = 1.0 / cfg.rate_hz
+        n_beams = cfg.azimuth_count
+        batch = (CdrBatch(len(stamps)).stamp(stamps, self.frame.link)
+                 .scalar(np.float32, az0).scalar(np.float32, az0 + (n_beams - 1) * res).scalar(np.float32, res)
+                 .scalar(np.float32, period * res / (2.0 * math.pi)).scalar(np.float32, period)
+                 .scalar(np.float32, cfg.range_min_m).scalar(np.float32, cfg.range_max_m)
+                 .scalar(np.uint32, n_beams).array(np.float32, np.stack([r for r, _ in nearest]))
+                 .scalar(np.uint32, n_beams).array(np.float32, np.stack([i for _, i in nearest])))
+        _write_batch(self.bag, self.scan_topic, stamps, batch)
 
 
 def cloud_points(xyz_s: np.ndarray, attributes: Mapping[str, np.ndarray] | None) -> np.ndarray:
@@ -344,9 +354,7 @@ def cloud_points(xyz_s: np.ndarray, attributes: Mapping[str, np.ndarray] | None)
 def _write_scans(bag: BagWriter, recorder: FlightRecorder) -> None:
     for frame, scans in zip(recorder.lidars, recorder.scans):
         if frame is not None:
-            topics = LidarTopics(bag, frame)
-            for t_s, points in scans:
-                topics.write(t_s, points)
+            LidarTopics(bag, frame).write([t for t, _ in scans], [points for _, points in scans])
 
 
 def _write_maps(bag: BagWriter, recorder: FlightRecorder) -> None:
@@ -391,26 +399,38 @@ def _write_plans(bag: BagWriter, recorder: FlightRecorder, route_m: np.ndarray, 
 
 
 def write_trees(bag: BagWriter, tree_table, t_ns: int) -> None:
-    """``/forest/trees`` (latched MarkerArray): a brown cylinder per trunk, a green ellipsoid per crown."""
+    """``/forest/trees`` (latched MarkerArray): a brown cylinder per trunk (``trunks``), a green
+    ellipsoid per crown (``crowns``), ids the tree ids."""
     bag.topic("/forest/trees", "visualization_msgs/msg/MarkerArray", latched=True)
-    types = bag.types
-    markers = []
-    if tree_table is not None and len(tree_table):
-        colour = types["std_msgs/msg/ColorRGBA"]
-        brown, green = colour(r=0.45, g=0.3, b=0.15, a=1.0), colour(r=0.15, g=0.5, b=0.2, a=0.8)
-        table = tree_table
-        for k in range(len(table.x_m)):
-            x, y, z0 = float(table.x_m[k]), float(table.y_m[k]), float(table.base_z_m[k])
-            h, cb = float(table.height_m[k]), float(table.crown_base_m[k])
-            rt, rc = float(table.trunk_radius_m[k]), float(table.crown_radius_m[k])
-            tree_id = int(table.id[k])
-            markers.append(make("visualization_msgs/msg/Marker", header=header(t_ns, "map"), ns="trunks", id=tree_id,
-                                type=3, action=0, pose=pose((x, y, z0 + h / 2.0), (0.0, 0.0, 0.0, 1.0)),
-                                scale=_vector(types, (2 * rt, 2 * rt, h)), color=brown))
-            markers.append(make("visualization_msgs/msg/Marker", header=header(t_ns, "map"), ns="crowns", id=tree_id,
-                                type=2, action=0, pose=pose((x, y, z0 + (cb + h) / 2.0), (0.0, 0.0, 0.0, 1.0)),
-                                scale=_vector(types, (2 * rc, 2 * rc, max(h - cb, 0.01))), color=green))
-    bag.write("/forest/trees", t_ns, types["visualization_msgs/msg/MarkerArray"](markers=markers))
+    table = tree_table
+    if table is None or len(table) == 0:
+        bag.write_cdr("/forest/trees", t_ns, sequence_cdr(lambda origin: []))
+        return
+    x, y, z0 = (np.asarray(v, float) for v in (table.x_m, table.y_m, table.base_z_m))
+    h, cb = np.asarray(table.height_m, float), np.asarray(table.crown_base_m, float)
+    rt, rc = np.asarray(table.trunk_radius_m, float), np.asarray(table.crown_radius_m, float)
+    trunks = (np.column_stack([x, y, z0 + h / 2.0]), np.column_stack([2 * rt, 2 * rt, h]), 3, (0.45, 0.3, 0.15, 1.0))
+    crowns = (np.column_stack([x, y, z0 + (cb + h) / 2.0]), np.column_stack([2 * rc, 2 * rc, np.maximum(h - cb, 0.01)]),
+              2, (0.15, 0.5, 0.2, 0.8))
+    ids = np.asarray(table.id, np.int64)
+    stamps = np.full(2 * len(ids), t_ns, np.int64)
+
+    def rows(origin: int) -> list[np.ndarray]:
+        out = []
+        for ns, (centre, scale, kind, colour) in (("trunks", trunks), ("crowns", crowns)):
+            n = len(ids)
+            marker = (CdrBatch(n, origin=origin).stamp(stamps[:n], "map").string(ns).scalar(np.int32, ids)
+                      .scalar(np.int32, kind).scalar(np.int32, 0)  # ADD
+                      .array(np.float64, centre).array(np.float64, (0.0, 0.0, 0.0, 1.0)).array(np.float64, scale)
+                      .array(np.float32, colour).scalar(np.int32, 0).scalar(np.uint32, 0)  # lifetime: forever
+                      .scalar(np.uint8, 0).empty_sequence().empty_sequence().string("")  # points, colors, texture_resource
+                      .stamp(np.zeros(n, np.int64), "").string("").empty_sequence()  # texture (CompressedImage)
+                      .empty_sequence().string("").string("").string("").empty_sequence()  # uv, text, mesh, mesh_file
+                      .scalar(np.uint8, 0))
+            out.extend(marker.rows())
+        return out
+
+    bag.write_cdr("/forest/trees", t_ns, sequence_cdr(rows))
 
 
 def json_metadata(data: Mapping[str, Any]) -> dict[str, str]:

@@ -7,14 +7,17 @@ no drift: the vehicle flies its true pose) -> ``base_link`` (the body) -> ``<sen
 
 from __future__ import annotations
 
+import struct
 from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
 from uasim.ros.bag import typestore
+from uasim.ros.cdr import CdrBatch
 
-__all__ = ["header", "make", "pointcloud2", "pose", "quaternions_xyzw", "ros_time", "transform_stamped"]
+__all__ = ["CLOUD_DTYPE", "header", "make", "pointcloud2_cdr", "pose", "quaternions_xyzw", "ros_time",
+           "transform_stamped"]
 
 _NUMPY = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8, "uint8": np.uint8,
           "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32, "int64": np.int64,
@@ -98,12 +101,26 @@ CLOUD_DTYPE = np.dtype({"names": [f[0] for f in CLOUD_FIELDS], "formats": [f[1] 
                         "offsets": [0, 4, 8, 12, 16, 20, 22, 24], "itemsize": 28})
 
 
-def pointcloud2(t_ns: int, frame_id: str, points: np.ndarray):
-    """sensor_msgs/PointCloud2 of ``points``, a structured array of :data:`CLOUD_DTYPE` (one row, dense)."""
-    types = typestore().types
-    fields = [types["sensor_msgs/msg/PointField"](name=name, offset=CLOUD_DTYPE.fields[name][1], datatype=code, count=1)
-              for name, _, code in CLOUD_FIELDS]
-    data = np.frombuffer(np.ascontiguousarray(points, CLOUD_DTYPE).tobytes(), np.uint8)
-    return types["sensor_msgs/msg/PointCloud2"](
-        header=header(t_ns, frame_id), height=1, width=len(points), fields=fields, is_bigendian=False,
-        point_step=CLOUD_DTYPE.itemsize, row_step=CLOUD_DTYPE.itemsize * len(points), data=data, is_dense=True)
+@lru_cache(maxsize=None)
+def _cloud_template(frame_id: str) -> tuple[bytes, int, int]:
+    """A PointCloud2's CDR up to its data (stamp 0, width 0), and where width and row_step lie."""
+    batch = CdrBatch(1).stamp(np.zeros(1, np.int64), frame_id).scalar(np.uint32, 1)  # height
+    width_at = batch.offset(4)
+    batch.scalar(np.uint32, 0).scalar(np.uint32, len(CLOUD_FIELDS))
+    for name, _, code in CLOUD_FIELDS:
+        batch.string(name).scalar(np.uint32, CLOUD_DTYPE.fields[name][1]).scalar(np.uint8, code).scalar(np.uint32, 1)
+    batch.scalar(np.uint8, 0).scalar(np.uint32, CLOUD_DTYPE.itemsize)  # is_bigendian, point_step
+    row_at = batch.offset(4)
+    batch.scalar(np.uint32, 0)  # row_step; the data's length follows, 4-aligned
+    return batch.messages()[0], 4 + width_at, 4 + row_at
+
+
+def pointcloud2_cdr(t_ns: int, frame_id: str, points: np.ndarray) -> bytes:
+    """The CDR of a sensor_msgs/PointCloud2 of ``points``, a :data:`CLOUD_DTYPE` array (one row, dense)."""
+    template, width_at, row_at = _cloud_template(frame_id)
+    data = np.ascontiguousarray(points, CLOUD_DTYPE).tobytes()
+    head = bytearray(template)
+    struct.pack_into("<iI", head, 4, int(t_ns) // 1_000_000_000, int(t_ns) % 1_000_000_000)
+    struct.pack_into("<I", head, width_at, len(points))
+    struct.pack_into("<I", head, row_at, len(data))
+    return bytes(head) + struct.pack("<I", len(data)) + data + b"\x01"

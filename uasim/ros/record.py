@@ -133,9 +133,9 @@ def record_render(scene_path, *, poses: np.ndarray, times_s, sensors: Sequence[A
             if cloud.frame == "world":  # into the sensor frame at the scan's start
                 w_from_s = np.asarray(track(float(t_s)), float) @ f.body_from_sensor
                 xyz = (xyz - w_from_s[:3, 3]) @ w_from_s[:3, :3]
-            lidar_topics[cfg.name].write(t_s, cloud_points(xyz, {
+            lidar_topics[cfg.name].write([t_s], [cloud_points(xyz, {
                 "intensity": cloud.intensity, "t_s": cloud.t_s, "ring": cloud.ring,
-                "return_number": cloud.return_number, "instance_id": cloud.instance_id}))
+                "return_number": cloud.return_number, "instance_id": cloud.instance_id})])
 
         def on_frame(cfg, t_s: float, rendered) -> None:
             from uasim.ros.camera import CameraTopics
