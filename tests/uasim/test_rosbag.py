@@ -139,6 +139,15 @@ def test_types_frames_and_qos(flight):
     assert msgs["/clock"][0][0] == EPOCH_NS
     trees = msgs["/forest/trees"][0][1].markers
     assert len(trees) == 2 * len(run.tree_table)
+    assert {(m.ns, m.type) for m in trees} == {("trunks", 3), ("crowns", 2)}
+    k = int(np.argmax(run.tree_table.height_m))
+    trunk = next(m for m in trees if m.ns == "trunks" and m.id == int(run.tree_table.id[k]))
+    assert trunk.scale.z == pytest.approx(run.tree_table.height_m[k])
+    assert trunk.pose.position.x == pytest.approx(run.tree_table.x_m[k])
+    # Each plan ends with the waypoints still to fly: the last is the return to the start.
+    for _, path in msgs["/uav/plan"]:
+        end = path.poses[-1].pose.position
+        assert (end.x, end.y, end.z) == tuple(run.route_m[-1]) and path.header.frame_id == "map"
 
 
 def test_message_counts_follow_rates_and_duration(flight):
@@ -321,7 +330,7 @@ def test_batched_messages_are_rosbags_own_serialisation(flight):
     _, tmp = flight
     store = typestore()
     batched = {"/clock", "/tf", "/uav/odom", "/uav/battery", "/uav/power", "/uav/imu/mems-imu", "/uav/gnss/gnss-m8n",
-               "/uav/lidar/generic-2d/points", "/uav/lidar/generic-2d/scan", "/forest/trees"}
+               "/uav/lidar/generic-2d/points", "/uav/lidar/generic-2d/scan", "/forest/trees", "/uav/plan"}
     with AnyReader([tmp / "flight"]) as reader:
         seen = set()
         for connection, _, raw in reader.messages(connections=[c for c in reader.connections if c.topic in batched]):

@@ -376,14 +376,20 @@ def _write_maps(bag: BagWriter, recorder: FlightRecorder) -> None:
             header=header(ns, "map"), info=info, data=np.ascontiguousarray(data).reshape(-1)))
 
 
-def _path(types, ns: int, xyz: np.ndarray):
-    stamped = []
-    for k in range(len(xyz)):
-        nxt = xyz[min(k + 1, len(xyz) - 1)] - xyz[max(k - 1, 0)] if len(xyz) > 1 else np.array([1.0, 0.0, 0.0])
-        yaw = math.atan2(nxt[1], nxt[0])
-        q = (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
-        stamped.append(types["geometry_msgs/msg/PoseStamped"](header=header(ns, "map"), pose=pose(xyz[k], q)))
-    return types["nav_msgs/msg/Path"](header=header(ns, "map"), poses=stamped)
+def _path_cdr(ns: int, xyz: np.ndarray) -> bytes:
+    """nav_msgs/Path through ``xyz`` (K, 3) in ``map``, each pose facing along the path."""
+    xyz = np.asarray(xyz, float).reshape(-1, 3)
+    n = len(xyz)
+    if n > 1:
+        ahead = xyz[np.minimum(np.arange(n) + 1, n - 1)] - xyz[np.maximum(np.arange(n) - 1, 0)]
+        yaw = np.arctan2(ahead[:, 1], ahead[:, 0])
+    else:
+        yaw = np.zeros(n)
+    quat = np.column_stack([np.zeros(n), np.zeros(n), np.sin(yaw / 2.0), np.cos(yaw / 2.0)])
+    stamps = np.full(n, ns, np.int64)
+    head = CdrBatch(1).stamp(np.array([ns]), "map").rows()[0].tobytes()
+    return sequence_cdr(lambda origin: list(CdrBatch(n, origin=origin).stamp(stamps, "map").array(np.float64, xyz)
+                                            .array(np.float64, quat).rows()), head)
 
 
 def _write_plans(bag: BagWriter, recorder: FlightRecorder, route_m: np.ndarray, traj: Mapping[str, np.ndarray]) -> None:
@@ -395,7 +401,7 @@ def _write_plans(bag: BagWriter, recorder: FlightRecorder, route_m: np.ndarray, 
         z = float(np.interp(t_s, t_log, z_log)) if len(t_log) else 0.0
         plan = np.column_stack([plan_xy, np.full(len(plan_xy), z)])
         ns = stamp_ns(t_s)
-        bag.write("/uav/plan", ns, _path(bag.types, ns, np.vstack([plan, route[reached:]])))
+        bag.write_cdr("/uav/plan", ns, _path_cdr(ns, np.vstack([plan, route[reached:]])))
 
 
 def write_trees(bag: BagWriter, tree_table, t_ns: int) -> None:
