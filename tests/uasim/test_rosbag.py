@@ -184,8 +184,10 @@ def test_point_clouds_are_the_simulated_scans(flight):
         points = np.frombuffer(bytes(cloud.data), dtype)
         assert len(points) == cloud.width == len(hits_w)
         w_from_s = world_from_body @ mount
-        expected_s = ((hits_w - w_from_s[:3, 3]) @ w_from_s[:3, :3]).astype(np.float32)
-        assert np.array_equal(np.column_stack([points["x"], points["y"], points["z"]]), expected_s)
+        expected_s = (hits_w - w_from_s[:3, 3]) @ w_from_s[:3, :3]
+        got = np.column_stack([points["x"], points["y"], points["z"]])
+        # float32 precision: within a float32 spacing of the coordinate (the range is at most 30 m)
+        assert np.all(np.abs(got - expected_s) <= 2 * np.spacing(np.float32(30.0)))
         assert np.all(points["return_number"] >= 1) and np.all((points["t"] >= 0) & (points["t"] < 0.1))
     scan = _messages(tmp / "flight")["/uav/lidar/generic-2d/scan"][-1][1]
     finite = np.isfinite(np.asarray(scan.ranges))

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import struct
 from collections.abc import Iterator, Mapping
 from functools import lru_cache
 from pathlib import Path
@@ -122,6 +123,8 @@ def _storage_class():
 
     from rosbags.rosbag2 import storage_mcap as sm
 
+    message_head = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log time, publish time
+
     def record(fields: list[tuple[str, object]]) -> BytesIO:
         rec = BytesIO()
         for kind, value in fields:
@@ -130,6 +133,20 @@ def _storage_class():
 
     class Storage(sm.McapWriter):
         metadata_records: list[tuple[str, dict[str, str]]] = []
+
+        def write(self, connection, timestamp: int, data) -> None:
+            # rosbags' Message record, packed at once (a flight writes thousands).
+            chunk, cid = self.chunk, connection.id
+            self.message_start_time = min(timestamp, self.message_start_time)
+            self.message_end_time = max(timestamp, self.message_end_time)
+            self.channel_stats[cid] += 1
+            chunk.message_start_time = min(timestamp, chunk.message_start_time)
+            chunk.message_end_time = max(timestamp, chunk.message_end_time)
+            chunk.msgs[cid].append((timestamp, chunk.bio.tell()))
+            chunk.bio.write(message_head.pack(0x05, 22 + len(data), cid, 0, timestamp, timestamp))
+            chunk.bio.write(data)
+            if chunk.bio.tell() > 2**20:
+                self.close_chunk()
 
         def close(self, version: int, metadata: str) -> None:
             if self.chunk.bio.tell():
@@ -207,11 +224,15 @@ class BagWriter:
             name, msgtype, typestore=typestore(), offered_qos_profiles=[_qos(latched)])
 
     def write(self, name: str, t_ns: int, message: Any) -> None:
-        conn = self._connections[name]
-        self._writer.write(conn, int(t_ns), typestore().serialize_cdr(message, conn.msgtype))
+        self.write_cdr(name, t_ns, typestore().serialize_cdr(message, self._connections[name].msgtype))
 
     def write_cdr(self, name: str, t_ns: int, data: bytes | memoryview) -> None:
-        self._writer.write(self._connections[name], int(t_ns), data)
+        # rosbags' Writer.write without its per-message checks (the connection is ours, no message compression)
+        writer, conn, t_ns = self._writer, self._connections[name], int(t_ns)
+        writer.storage.write(conn, t_ns, data)
+        writer.counts[conn.id] += 1
+        writer.min_timestamp = min(t_ns, writer.min_timestamp)
+        writer.max_timestamp = max(t_ns, writer.max_timestamp)
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """An MCAP metadata record ``name`` holding string ``data`` (written when the bag closes)."""

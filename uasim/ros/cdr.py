@@ -96,12 +96,11 @@ class CdrBatch:
         return [head + row.tobytes() for row in self.rows()]
 
 
-def sequence_cdr(element_rows, head: bytes = b"") -> bytes:
+def sequence_cdr(layouts, head: bytes = b"") -> bytes:
     """A message whose fields are ``head`` (CDR bytes of the fields before, from the payload's start)
     and then one sequence of structs (a MarkerArray, a Path's poses): the count, then each element at
-    its 4-byte alignment. ``element_rows(origin)`` gives the elements' bytes (uint8 rows) laid out as if
-    each began at ``origin`` (0 or 4 modulo 8, the two layouts 8-byte fields allow)."""
-    layouts = {origin: element_rows(origin) for origin in (0, 4)}
+    its 4-byte alignment. ``layouts[origin]`` holds the elements' bytes (uint8 rows) laid out as if
+    each began at ``origin``, for origin 0 and 4 (modulo 8: the two layouts 8-byte fields allow)."""
     n = len(layouts[0])
     out = bytearray(_HEADER.tobytes()) + head
     out += bytes((-(len(out) - 4)) % 4)

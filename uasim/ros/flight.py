@@ -76,7 +76,8 @@ class FlightRecorder:
     def __init__(self, lidars: Sequence[SensorFrame | None], *, reach_m: float):
         self.lidars = list(lidars)
         self.reach_m = float(reach_m)
-        self.scans: list[list[tuple[float, np.ndarray]]] = [[] for _ in self.lidars]
+        # Per range sensor: (t_s, world_from_sensor (4, 4), hits_w (K, 3), per-hit attributes) per scan.
+        self.scans: list[list[tuple[float, np.ndarray, np.ndarray, dict]]] = [[] for _ in self.lidars]
         self.maps: list[tuple[float, dict]] = []
         self.plans: list[tuple[float, np.ndarray, int]] = []
         # The map as occupancy percent (-1 unknown), brought up to date each tick where it can have
@@ -98,11 +99,9 @@ class FlightRecorder:
     def scanned(self, index: int, t_s: float, world_from_body: np.ndarray, scan) -> None:
         self._moved(world_from_body[:2, 3])
         frame = self.lidars[index]
-        if frame is None:
-            return
-        w_from_s = world_from_body @ frame.body_from_sensor
-        pts_s = (scan.hits_w - w_from_s[:3, 3]) @ w_from_s[:3, :3]
-        self.scans[index].append((float(t_s), cloud_points(pts_s, scan.attributes)))
+        if frame is not None:  # into the sensor frame when the bag is written, all scans at once
+            self.scans[index].append((float(t_s), world_from_body @ frame.body_from_sensor, scan.hits_w,
+                                      dict(scan.attributes)))
 
     def ticked(self, t_s: float, position_m, grid) -> None:
         self._moved(position_m)
@@ -351,10 +350,27 @@ def cloud_points(xyz_s: np.ndarray, attributes: Mapping[str, np.ndarray] | None)
     return out
 
 
+def sensor_clouds(scans: Sequence[tuple[float, np.ndarray, np.ndarray, Mapping]]) -> list[np.ndarray]:
+    """Each recorded scan's returns as a :data:`~uasim.ros.messages.CLOUD_DTYPE` array in the sensor
+    frame it was taken in, converted in one pass over all the scans."""
+    if not scans:
+        return []
+    counts = np.array([len(hits) for _, _, hits, _ in scans])
+    w_from_s = np.stack([pose for _, pose, _, _ in scans])
+    hits_w = np.concatenate([np.asarray(hits, float).reshape(-1, 3) for _, _, hits, _ in scans])
+    which = np.repeat(np.arange(len(scans)), counts)
+    xyz_s = np.einsum("nji,nj->ni", w_from_s[which, :3, :3], hits_w - w_from_s[which, :3, 3])
+    keys = ("intensity", "t_s", "ring", "return_number", "instance_id")
+    attributes = None
+    if all(attrs for _, _, _, attrs in scans):
+        attributes = {k: np.concatenate([np.asarray(attrs[k]) for _, _, _, attrs in scans]) for k in keys}
+    return np.split(cloud_points(xyz_s, attributes), np.cumsum(counts)[:-1])
+
+
 def _write_scans(bag: BagWriter, recorder: FlightRecorder) -> None:
     for frame, scans in zip(recorder.lidars, recorder.scans):
         if frame is not None:
-            LidarTopics(bag, frame).write([t for t, _ in scans], [points for _, points in scans])
+            LidarTopics(bag, frame).write([t for t, *_ in scans], sensor_clouds(scans))
 
 
 def _write_maps(bag: BagWriter, recorder: FlightRecorder) -> None:
@@ -376,32 +392,32 @@ def _write_maps(bag: BagWriter, recorder: FlightRecorder) -> None:
             header=header(ns, "map"), info=info, data=np.ascontiguousarray(data).reshape(-1)))
 
 
-def _path_cdr(ns: int, xyz: np.ndarray) -> bytes:
-    """nav_msgs/Path through ``xyz`` (K, 3) in ``map``, each pose facing along the path."""
-    xyz = np.asarray(xyz, float).reshape(-1, 3)
-    n = len(xyz)
-    if n > 1:
-        ahead = xyz[np.minimum(np.arange(n) + 1, n - 1)] - xyz[np.maximum(np.arange(n) - 1, 0)]
-        yaw = np.arctan2(ahead[:, 1], ahead[:, 0])
-    else:
-        yaw = np.zeros(n)
-    quat = np.column_stack([np.zeros(n), np.zeros(n), np.sin(yaw / 2.0), np.cos(yaw / 2.0)])
-    stamps = np.full(n, ns, np.int64)
-    head = CdrBatch(1).stamp(np.array([ns]), "map").rows()[0].tobytes()
-    return sequence_cdr(lambda origin: list(CdrBatch(n, origin=origin).stamp(stamps, "map").array(np.float64, xyz)
-                                            .array(np.float64, quat).rows()), head)
-
-
 def _write_plans(bag: BagWriter, recorder: FlightRecorder, route_m: np.ndarray, traj: Mapping[str, np.ndarray]) -> None:
+    """``/uav/plan``: at each decision a nav_msgs/Path in ``map``, each pose facing along the path."""
     bag.topic("/uav/plan", "nav_msgs/msg/Path")
     route = np.asarray(route_m, float).reshape(-1, 3)
     plans = recorder.plans or [(0.0, np.zeros((0, 2)), 0)]
     t_log, z_log = np.asarray(traj["t_s"], float), np.asarray(traj["z_m"], float)
+    paths = []
     for t_s, plan_xy, reached in plans:
         z = float(np.interp(t_s, t_log, z_log)) if len(t_log) else 0.0
-        plan = np.column_stack([plan_xy, np.full(len(plan_xy), z)])
-        ns = stamp_ns(t_s)
-        bag.write_cdr("/uav/plan", ns, _path_cdr(ns, np.vstack([plan, route[reached:]])))
+        paths.append(np.vstack([np.column_stack([plan_xy, np.full(len(plan_xy), z)]), route[reached:]]))
+    # Every pose of every path in one batch per alignment, then each message from its slice.
+    xyz = np.concatenate(paths)
+    ends = np.cumsum([len(p) for p in paths])
+    starts = ends - np.array([len(p) for p in paths])
+    k = np.arange(len(xyz))
+    path_of = np.repeat(np.arange(len(paths)), [len(p) for p in paths])
+    ahead = xyz[np.minimum(k + 1, ends[path_of] - 1)] - xyz[np.maximum(k - 1, starts[path_of])]
+    yaw = np.where(np.hypot(ahead[:, 0], ahead[:, 1]) > 0, np.arctan2(ahead[:, 1], ahead[:, 0]), 0.0)
+    quat = np.column_stack([np.zeros(len(xyz)), np.zeros(len(xyz)), np.sin(yaw / 2.0), np.cos(yaw / 2.0)])
+    stamps = np.asarray(stamp_ns(np.array([t for t, _, _ in plans])), np.int64).reshape(-1)
+    layouts = {origin: CdrBatch(len(xyz), origin=origin).stamp(stamps[path_of], "map").array(np.float64, xyz)
+               .array(np.float64, quat).rows() for origin in (0, 4)}
+    heads = CdrBatch(len(paths)).stamp(stamps, "map").rows()
+    for j, ns in enumerate(stamps.tolist()):
+        rows = {origin: rows_[starts[j]: ends[j]] for origin, rows_ in layouts.items()}
+        bag.write_cdr("/uav/plan", ns, sequence_cdr(rows, heads[j].tobytes()))
 
 
 def write_trees(bag: BagWriter, tree_table, t_ns: int) -> None:
@@ -410,7 +426,7 @@ def write_trees(bag: BagWriter, tree_table, t_ns: int) -> None:
     bag.topic("/forest/trees", "visualization_msgs/msg/MarkerArray", latched=True)
     table = tree_table
     if table is None or len(table) == 0:
-        bag.write_cdr("/forest/trees", t_ns, sequence_cdr(lambda origin: []))
+        bag.write_cdr("/forest/trees", t_ns, sequence_cdr({0: [], 4: []}))
         return
     x, y, z0 = (np.asarray(v, float) for v in (table.x_m, table.y_m, table.base_z_m))
     h, cb = np.asarray(table.height_m, float), np.asarray(table.crown_base_m, float)
@@ -436,7 +452,7 @@ def write_trees(bag: BagWriter, tree_table, t_ns: int) -> None:
             out.extend(marker.rows())
         return out
 
-    bag.write_cdr("/forest/trees", t_ns, sequence_cdr(rows))
+    bag.write_cdr("/forest/trees", t_ns, sequence_cdr({origin: rows(origin) for origin in (0, 4)}))
 
 
 def json_metadata(data: Mapping[str, Any]) -> dict[str, str]:
