@@ -213,7 +213,8 @@ def test_odometry_is_the_trajectory_and_battery_the_summary(flight):
     first, last = msgs["/uav/battery"][0][1], msgs["/uav/battery"][-1][1]
     used_j = (first.charge - last.charge) * NOMINAL_PACK_VOLTAGE_V * 3600.0
     assert used_j == pytest.approx(run.summary["energy_used_j"], rel=1e-4)
-    assert last.percentage == pytest.approx(1.0 - run.summary["energy_used_j"] / (run.summary["aircraft"]["battery_wh"] * 3600), abs=1e-6)
+    battery_j = run.summary["aircraft"]["battery_wh"] * 3600
+    assert last.percentage == pytest.approx(1.0 - run.summary["energy_used_j"] / battery_j, abs=1e-6)
     power = {kv.key: float(kv.value) for kv in msgs["/uav/power"][-1][1].status[0].values}
     assert power["energy_used_j"] == pytest.approx(run.summary["energy_used_j"], rel=1e-12)
     assert power["propulsion_power_w"] + power["sensor_power_w"] == pytest.approx(power["power_w"])

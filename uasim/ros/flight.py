@@ -66,8 +66,9 @@ class SensorFrame:
 
 class FlightRecorder:
     """A :class:`uasim.flightsim.protocols.FlightMonitor` that keeps what a bag needs beyond the
-    :class:`~uasim.pipeline.FlightRun`: each scan's returns in the sensor frame (float32, with their
-    attributes), the map each second (cropped, int8) and each avoidance plan.
+    :class:`~uasim.pipeline.FlightRun`: each scan's pose, world hits and per-hit attributes (put in
+    the sensor frame when the bag is written, :func:`sensor_clouds`), the map each second (occupancy
+    percent, cropped to the observed cells) and each avoidance plan.
 
     ``lidars``: the :class:`SensorFrame` of each range sensor, in ``simulate``'s order (None for one
     that writes the map itself, the oracle); ``reach_m``: the farthest any of them writes the map (m).
@@ -204,7 +205,8 @@ def _write_state(bag: BagWriter, traj: Mapping[str, np.ndarray], battery_j: floa
     dphi = np.where(dt > 0, np.diff(phi, prepend=phi[0]) / safe_dt, 0.0)
     dgamma = np.where(dt > 0, np.diff(gamma, prepend=gamma[0]) / safe_dt, 0.0)
     rates_b = np.array([body_rates_and_specific_force(
-        float(psi[k]), float(phi[k]), float(gamma[k]), float(v[k]), psi_dot_rad_s=G0_MPS2 * math.tan(float(phi[k])) / float(v[k]),
+        float(psi[k]), float(phi[k]), float(gamma[k]), float(v[k]),
+        psi_dot_rad_s=G0_MPS2 * math.tan(float(phi[k])) / float(v[k]),
         phi_dot_rad_s=float(dphi[k]), gamma_dot_rad_s=float(dgamma[k]))[1] for k in range(n)]).reshape(n, 3)
     position = np.column_stack([traj["x_m"], traj["y_m"], traj["z_m"]])
     linear_b = np.column_stack([v, np.zeros(n), np.zeros(n)])
@@ -224,7 +226,8 @@ def _write_state(bag: BagWriter, traj: Mapping[str, np.ndarray], battery_j: floa
                .scalar(np.float32, energy / (volts * 3600.0)).scalar(np.float32, capacity_ah)
                .scalar(np.float32, capacity_ah)
                .scalar(np.float32, energy / battery_j if battery_j > 0 else math.nan)
-               .scalar(np.uint8, 2).scalar(np.uint8, 1).scalar(np.uint8, 3).scalar(np.uint8, 1)  # discharging, good, LiPo, present
+               # status discharging, health good, technology LiPo, present
+               .scalar(np.uint8, 2).scalar(np.uint8, 1).scalar(np.uint8, 3).scalar(np.uint8, 1)
                .empty_sequence().empty_sequence().string("uav").string(""))
     _write_batch(bag, "/uav/battery", stamps, battery)
     columns = {"energy_j": energy, "energy_used_j": energy[0] - energy, "power_w": power,
