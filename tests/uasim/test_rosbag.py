@@ -397,3 +397,23 @@ def test_fly_and_render_cli_write_bags(run_cli, flight, tmp_path):
     msgs = _messages(tmp_path / "render")
     assert len(msgs["/uav/lidar/generic-2d/points"]) == len(list((tmp_path / "frames" / "generic-2d").iterdir())) == 13
     assert len(msgs["/forest/trees"][0][1].markers) == 2 * len(run.tree_table)
+
+
+def test_a_dead_writers_temporaries_are_removed_by_the_next_bag(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from uasim.ros.bag import BagWriter, bag_output
+
+    # A process that dies (SIGKILL) while writing leaves its temporaries behind.
+    code = ("import os, signal; from uasim.ros.bag import bag_output\n"
+            f"with bag_output({str(tmp_path / 'b.mcap')!r}) as where:\n"
+            "    os.kill(os.getpid(), signal.SIGKILL)\n")
+    subprocess.run([sys.executable, "-c", code], check=False)
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert len(left) == 2 and all(".uasim-tmp." in name for name in left)
+    with bag_output(tmp_path / "b.mcap") as where, BagWriter(where) as bag:
+        bag.topic("/clock", "rosgraph_msgs/msg/Clock")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.mcap"]
+    assert os.path.getsize(tmp_path / "b.mcap") > 0

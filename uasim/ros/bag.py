@@ -93,7 +93,8 @@ def bag_output(path: str | os.PathLike, *, overwrite: bool = False,
     name = path.stem if is_mcap_path(path) else path.name
     if is_mcap_path(path):
         with atomic_path(path) as tmp_file:
-            work = tmp_file.with_name(tmp_file.name + ".d")
+            # .<name>.uasim-tmp.<pid>.<random>.d: a dead process's leftover that the next write removes
+            work = tmp_file.with_suffix(".d")
             work.mkdir()
             try:
                 yield work / name
