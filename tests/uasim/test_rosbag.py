@@ -189,10 +189,18 @@ def test_point_clouds_are_the_simulated_scans(flight):
         # float32 precision: within a float32 spacing of the coordinate (the range is at most 30 m)
         assert np.all(np.abs(got - expected_s) <= 2 * np.spacing(np.float32(30.0)))
         assert np.all(points["return_number"] >= 1) and np.all((points["t"] >= 0) & (points["t"] < 0.1))
-    scan = _messages(tmp / "flight")["/uav/lidar/generic-2d/scan"][-1][1]
-    finite = np.isfinite(np.asarray(scan.ranges))
-    assert finite.sum() == msgs[-1][1].width  # one return per beam for this scanner
-    assert len(scan.ranges) == 360
+    scans = _messages(tmp / "flight")["/uav/lidar/generic-2d/scan"]
+    assert len(scans) == len(msgs)
+    for (_, scan), (_, cloud) in zip(scans, msgs):
+        ranges = np.asarray(scan.ranges)
+        assert len(ranges) == 360 and scan.angle_increment == pytest.approx(math.radians(1.0))
+        points = np.frombuffer(bytes(cloud.data), np.dtype({"names": ["x", "y", "z"], "formats": ["<f4"] * 3,
+                                                             "offsets": [0, 4, 8], "itemsize": cloud.point_step}))
+        norms = np.sqrt(points["x"].astype(float) ** 2 + points["y"] ** 2 + points["z"] ** 2)
+        # one return per beam for this scanner: the scan's finite ranges are the cloud's, beam by beam
+        azimuth = np.rint(np.degrees(np.arctan2(points["y"], points["x"]))).astype(int) % 360
+        assert np.isfinite(ranges).sum() == len(points)
+        assert np.allclose(ranges[azimuth], norms, rtol=1e-6)
 
 
 def test_odometry_is_the_trajectory_and_battery_the_summary(flight):

@@ -282,20 +282,23 @@ def _write_nav(bag: BagWriter, nav_log: Mapping[str, Mapping[str, np.ndarray]], 
             _write_batch(bag, topic, stamps, fix)
 
 
-def _nearest_returns(cfg, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per azimuth of a single-channel spinning LIDAR, the nearest return's range and intensity
-    (+inf and 0 where none), from a scan's points in the sensor frame."""
+def _nearest_returns(cfg, scans: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Per scan and azimuth of a single-channel spinning LIDAR, the nearest return's range and
+    intensity: (S, A) float32 each, +inf and 0 where none; from each scan's points in the sensor frame."""
     n = cfg.azimuth_count
-    ranges = np.full(n, np.inf, np.float32)
-    intensities = np.zeros(n, np.float32)
+    ranges = np.full((len(scans), n), np.inf, np.float32)
+    intensities = np.zeros((len(scans), n), np.float32)
+    points = np.concatenate(scans) if len(scans) else np.zeros(0, CLOUD_DTYPE)
     if len(points):
         res = math.radians(cfg.horizontal_resolution_deg)
+        scan = np.repeat(np.arange(len(scans)), [len(p) for p in scans])
         rng = np.sqrt(points["x"].astype(np.float64) ** 2 + points["y"] ** 2 + points["z"] ** 2)
         beam = np.rint(points["t"].astype(np.float64) * cfg.rate_hz * 2.0 * math.pi / res).astype(np.int64) % n
-        order = np.lexsort((rng, beam))  # per beam, nearest first
-        first = order[np.r_[True, beam[order][1:] != beam[order][:-1]]]
-        ranges[beam[first]] = rng[first]
-        intensities[beam[first]] = points["intensity"][first]
+        key = scan * n + beam
+        order = np.lexsort((rng, key))  # per scan and beam, nearest first
+        first = order[np.r_[True, key[order][1:] != key[order][:-1]]]
+        ranges[scan[first], beam[first]] = rng[first]
+        intensities[scan[first], beam[first]] = points["intensity"][first]
     return ranges, intensities
 
 
@@ -322,7 +325,7 @@ class LidarTopics:
         if not self.single or len(stamps) == 0:
             return
         cfg = self.frame.config
-        nearest = [_nearest_returns(cfg, points) for points in scans]
+        ranges, intensities = _nearest_returns(cfg, scans)
         res = math.radians(cfg.horizontal_resolution_deg)
         az0 = math.radians(float(cfg.azimuths_deg[0]))
         period = 1.0 / cfg.rate_hz
@@ -331,8 +334,8 @@ class LidarTopics:
                  .scalar(np.float32, az0).scalar(np.float32, az0 + (n_beams - 1) * res).scalar(np.float32, res)
                  .scalar(np.float32, period * res / (2.0 * math.pi)).scalar(np.float32, period)
                  .scalar(np.float32, cfg.range_min_m).scalar(np.float32, cfg.range_max_m)
-                 .scalar(np.uint32, n_beams).array(np.float32, np.stack([r for r, _ in nearest]))
-                 .scalar(np.uint32, n_beams).array(np.float32, np.stack([i for _, i in nearest])))
+                 .scalar(np.uint32, n_beams).array(np.float32, ranges)
+                 .scalar(np.uint32, n_beams).array(np.float32, intensities))
         _write_batch(self.bag, self.scan_topic, stamps, batch)
 
 
