@@ -834,9 +834,9 @@ class LidarRangeSensor:
 
     ``sense(world_from_body, t_s, rng)`` returns a ``RangeScan`` with the sensor origin, the returned
     points (world frame) followed by the ``range_max_m`` points of pulses that returned nothing, and
-    ``hit`` telling them apart. With ``detailed=True`` (a recorded flight) every scan takes the full
-    echo model and its ``attributes`` carry each return's ``intensity``, ``ring``, ``t_s`` (s from the
-    scan start), ``return_number`` and ``instance_id``; the points, and so the flight, are the same.
+    ``hit`` telling them apart. With ``detailed=True`` (a recorded flight) its ``attributes`` carry
+    each return's ``intensity``, ``ring``, ``t_s`` (s from the scan start), ``return_number`` and
+    ``instance_id``, the full echo model's; the points, and so the flight, are the same.
     """
 
     def __init__(self, scene, config: LidarConfig, *, detailed: bool = False):
@@ -854,9 +854,10 @@ class LidarRangeSensor:
                        and len(self.lidar._pattern(0.0).energy) == 1)
 
     def _sense_exact(self, world_from_body: np.ndarray, t_s: float, rng: np.random.Generator):
-        """``(origin_w, endpoints_w, hit)`` of :meth:`sense` for a LIDAR without realism at a fixed pose:
-        cast, then the hit points on each beam and the range_max points of the others. The same
-        arrays as the full scan gives; None when the pose is not a rotation (the full scan handles it)."""
+        """``(origin_w, endpoints_w, hit, attributes)`` of :meth:`sense` for a LIDAR without realism at a
+        fixed pose: cast, then the hit points on each beam and the range_max points of the others (and,
+        ``detailed``, the returns' attributes; else {}). The same arrays as the full scan gives; None
+        when the pose is not a rotation (the full scan handles it)."""
         from uasim.scenes.raycast import is_rotation, unit_rays
 
         if not isinstance(rng, np.random.Generator):
@@ -869,18 +870,38 @@ class LidarRangeSensor:
             return None
         rays = unit_rays(pat.rays_s, rot, org - scene.raw_offset_m)
         hits = scene.cast_unit_rays(rays, range_max_m=cfg.range_max_m, origins_w=org, raw_frame=True)
+        echoes = self._exact_echoes(hits, pat) if self.detailed else None  # before a Hits field is read
+        if self.detailed and echoes is None:
+            return None
         endpoints, hit = _lean_endpoints_kernel(
             hits.t_m, np.float32(cfg.range_min_m), float(cfg.range_max_m), pat.directions_s, np.ascontiguousarray(rot),
             np.ascontiguousarray(org))
-        return org.copy(), endpoints, hit
+        if echoes is None:
+            return org.copy(), endpoints, hit, {}
+        if len(echoes["beam"]) != int(np.count_nonzero(hit)):  # the kernel lists the hits first, in beam order
+            return None
+        beam = echoes.pop("beam")
+        return org.copy(), endpoints, hit, {**echoes, "ring": pat.ring[beam], "t_s": pat.t_offsets_s[beam]}
+
+    def _exact_echoes(self, hits, pat) -> dict | None:
+        """The returns of a scan without realism from the cast :meth:`_sense_exact` made: the echo kernel
+        the full scan runs, on the same answer (so the same values), one per beam that hit, in beam
+        order, as the hit points are. None when Open3D's raw answer is not at hand (the full scan then)."""
+        from uasim.scenes.raycast import _RawCast
+
+        if not isinstance(hits._raw, _RawCast):
+            return None
+        _, beam, _, energy, rank, _, instance_id, _ = self.lidar._returns_fused(hits, len(pat.directions_s), pat.energy)
+        return {"beam": beam, "intensity": energy, "return_number": (rank + 1).astype(np.uint8),
+                "instance_id": instance_id}
 
     def sense(self, world_from_body: np.ndarray, t_s: float, rng: np.random.Generator):
         from uasim.flightsim.protocols import RangeScan
 
-        if self._exact and not self.detailed and isinstance(world_from_body, np.ndarray):
+        if self._exact and isinstance(world_from_body, np.ndarray):
             lean = self._sense_exact(world_from_body, t_s, rng)
             if lean is not None:
-                return RangeScan(origin_w=lean[0], endpoints_w=lean[1], hit=lean[2])
+                return RangeScan(origin_w=lean[0], endpoints_w=lean[1], hit=lean[2], attributes=lean[3])
         res = self.lidar._run(self.scene, world_from_body, t0_s=t_s, rng=rng, want_misses=True)
         cloud = res.cloud
         endpoints = np.concatenate([cloud.xyz, res.miss_endpoints_w])

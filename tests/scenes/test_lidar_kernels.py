@@ -146,7 +146,14 @@ def test_exact_sense_path_equals_full_scan():
     full = np.concatenate([res.cloud.xyz, res.miss_endpoints_w])
     assert lean[1].tobytes() == full.tobytes()
     assert lean[2].sum() == len(res.cloud) and 0 < len(res.cloud) < 360  # corners beyond 6 m miss
-    assert lean[0].tobytes() == res.origin_w.tobytes()
+    assert lean[0].tobytes() == res.origin_w.tobytes() and lean[3] == {}
+    # Detailed (a recording): the full scan's attributes of each return, from the same cast.
+    detailed = LidarRangeSensor(scene, cfg, detailed=True)._sense_exact(pose, 0.0, np.random.default_rng(0))
+    assert detailed[1].tobytes() == full.tobytes()
+    cloud = res.cloud
+    for key, value in (("intensity", cloud.intensity), ("ring", cloud.ring), ("t_s", cloud.t_s),
+                       ("return_number", cloud.return_number), ("instance_id", cloud.instance_id)):
+        assert detailed[3][key].dtype == value.dtype and detailed[3][key].tobytes() == value.tobytes(), key
     # with realism the sensor takes the full scan
     noisy = LidarRangeSensor(scene, dataclasses.replace(cfg, noise_stddev_m=0.01))
     assert not noisy._exact
