@@ -168,3 +168,22 @@ def test_bad_planner_config(kwargs, match):
         PlannerConfig(**kwargs)
     with pytest.raises(InputError, match="method"):
         AvoidanceConfig(method="magic")
+
+
+def test_predicted_paths_start_at_the_vehicle_and_fly_the_horizon():
+    from uasim.flightsim.avoidance import ArcAvoidance
+
+    grid = OccupancyGrid((-100.0, -100.0, 100.0, 100.0), 0.5)
+    arc = ArcAvoidance(grid, AvoidanceConfig(), max_bank_rad=0.5, collision_radius_m=1.0)
+    path = arc.predicted_path_m(1.0, 2.0, 0.3, 15.0, 0.4)
+    assert np.allclose(path[0], (1.0, 2.0))
+    length = np.hypot(*np.diff(path, axis=0).T).sum()
+    assert length == pytest.approx(15.0 * AvoidanceConfig().horizon_s, rel=0.01)
+    planner = RecedingHorizonPlanner(grid, PlannerConfig(), max_bank_rad=0.5, collision_radius_m=1.0)
+    planner.plan = np.array([0.3, np.nan, -0.3])  # a held bank, the pursuit law, the other bank
+    path = planner.predicted_path_m(0.0, 0.0, 0.0, 15.0, 0.3, (100.0, 0.0))
+    assert np.allclose(path[0], (0.0, 0.0))
+    length = np.hypot(*np.diff(path, axis=0).T).sum()
+    assert length == pytest.approx(15.0 * PlannerConfig().horizon_s, rel=0.01)
+    # the first primitive is the arc of radius v^2 / (g tan 0.3) turning left (psi grows)
+    assert path[5, 1] > 0.0
