@@ -258,6 +258,7 @@ def write_camera_frames(
     out_dir: str | os.PathLike,
     rng: np.random.Generator,
     progress: Callable[[int], object] | None = None,
+    on_frame: Callable[[float, Frame], object] | None = None,
     scene_path: str | os.PathLike | None = None,
 ) -> int:
     """Render ``config`` at each vehicle pose ``poses`` (T, 4, 4) world_from_body and write the frames.
@@ -265,9 +266,10 @@ def write_camera_frames(
     ``times_s`` (T,) are the frame times in seconds (TUM timestamps, ``time_s`` in the JSON files).
     ``out_dir`` is the sensor's folder (created if missing; the CLI passes a temporary folder that it
     moves into place). ``rng`` draws the depth noise, frame after frame. ``progress(1)`` is called
-    after each frame. Returns the number of frames written. See the module docstring for the files.
-    With ``config.renderer == "cycles"`` the RGB images come from Cycles rendering ``scene_path`` (the
-    file ``scene`` was loaded from) at the same poses (:func:`uasim.scenes.cycles.render_cycles`).
+    after each frame; ``on_frame(t_s, frame)`` is handed each rendered frame (a recording). Returns the
+    number of frames written. See the module docstring for the files. With ``config.renderer ==
+    "cycles"`` the RGB images come from Cycles rendering ``scene_path`` (the file ``scene`` was loaded
+    from) at the same poses (:func:`uasim.scenes.cycles.render_cycles`).
     """
     import cv2
 
@@ -305,6 +307,8 @@ def write_camera_frames(
             rgb = render_cycles(scene_path, config, pose, samples=config.cycles_samples,
                                 denoise=config.cycles_denoise, seed=i).rgb
             frame = dataclasses.replace(frame, rgb=rgb)
+        if on_frame is not None:
+            on_frame(float(t_s), frame)
         stem = f"{i:06d}"
         counts = np.round(frame.depth_z_m.astype(np.float64) / config.depth_png_scale_m)
         counts[(counts > _MAX_U16) | ~frame.valid] = 0

@@ -33,6 +33,7 @@ from uasim.errors import InputError
 from uasim.progress import Phase, no_phase, renamed
 
 __all__ = [
+    "BAG_RECORD",
     "DEFAULT_SENSORS",
     "MAX_SEED",
     "RECORD_FIELDS",
@@ -41,6 +42,7 @@ __all__ = [
     "default_fly_forest",
     "default_fly_mission",
     "derive_seed",
+    "feasibility_inputs",
     "resolve_sensor",
     "run_flight",
     "run_record",
@@ -397,26 +399,7 @@ class FlightRun:
     nav_log: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # IMU/GNSS measurements by sensor
     timings_s: dict[str, float] = field(default_factory=dict)  # wall clock, not part of the results
     reference_path_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # the feasibility path
-
-
-def _trees_near_hits(tree_index, hits_xy: np.ndarray, radius_m: float, k: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """Every (hit, tree) pair with the tree's axis within ``radius_m`` of the hit: (hit rows, tree rows).
-
-    The k nearest trees of every hit in one vectorised query; the few hits with k trees that close (a
-    dense stand) are asked again for all of theirs, so no pair is missed.
-    """
-    k = min(k, tree_index.n)
-    dist, idx = tree_index.query(hits_xy, k=k, distance_upper_bound=radius_m)
-    dist, idx = dist.reshape(len(hits_xy), k), idx.reshape(len(hits_xy), k)
-    full = np.isfinite(dist[:, -1]) if k < tree_index.n else np.zeros(len(hits_xy), bool)
-    near = np.isfinite(dist) & ~full[:, None]
-    hit_rows, cols = np.nonzero(near)
-    pairs_hit, pairs_tree = [hit_rows], [idx[hit_rows, cols]]
-    for h in np.flatnonzero(full):
-        trees = np.asarray(tree_index.query_ball_point(hits_xy[h], r=radius_m), np.int64)
-        pairs_hit.append(np.full(len(trees), h, np.int64))
-        pairs_tree.append(trees)
-    return np.concatenate(pairs_hit).astype(np.int64), np.concatenate(pairs_tree).astype(np.int64)
+    recording: Any = field(default=None, repr=False)  # uasim.ros.flight.FlightRecorder while a bag is written
 
 
 def _map_statistics(table, trajectory: dict[str, np.ndarray], hits_w: np.ndarray, range_m: float) -> dict[str, Any]:
@@ -443,14 +426,10 @@ def _map_statistics(table, trajectory: dict[str, np.ndarray], hits_w: np.ndarray
     hits_on_tree = np.zeros(len(table), np.int64)
     if len(hits_w):
         reach = np.maximum(table.crown_radius_m, table.trunk_radius_m + 0.25)
-        hit_rep, tree_ids = _trees_near_hits(cKDTree(xy), hits_w[:, :2], float(reach.max()))
-        if len(tree_ids):
-            d = np.hypot(*(hits_w[hit_rep, :2] - xy[tree_ids]).T)
-            ok = (d <= reach[tree_ids]) & (hits_w[hit_rep, 2] >= table.base_z_m[tree_ids] - 0.5) & (
-                hits_w[hit_rep, 2] <= table.base_z_m[tree_ids] + table.height_m[tree_ids] + 0.5
-            )
-            detected[tree_ids[ok]] = True
-            hits_on_tree = np.bincount(tree_ids[ok], minlength=len(table))
+        from uasim.treehits import hits_on_trees
+
+        hits_on_tree = hits_on_trees(hits_w, xy, reach, table.base_z_m - 0.5, table.base_z_m + table.height_m + 0.5)
+        detected = hits_on_tree > 0
     n_in = int(in_range.sum())
     seen = detected & in_range
     n_det = int(seen.sum())
@@ -523,11 +502,15 @@ def _collision_report(scene, result, obstacle_band_m: float, near_m: float) -> d
         near = in_band & (np.hypot(hits[:, 0] - point[0], hits[:, 1] - point[1]) <= near_m)
         if near.any():
             near_at = float(times[near].min())
-        if cls >= 0:
-            labels = scene.nearest_surface(hits)
-            on = ((labels.instance_id == inst) & (labels.class_id == cls) & (labels.distance_m <= _ON_SURFACE_M)
-                  & in_band)
-            count = int(on.sum())
+        box = scene.instance_plan_bounds(inst) if cls >= 0 else None
+        if box is not None:
+            # Only returns within the struck instance's plan-view box (plus the on-surface tolerance)
+            # can lie on it: label those, not every return of the flight.
+            lo, hi = box[0] - _ON_SURFACE_M, box[1] + _ON_SURFACE_M
+            rows = np.flatnonzero(in_band & np.all((hits[:, :2] >= lo) & (hits[:, :2] <= hi), axis=1))
+            labels = scene.nearest_surface(hits[rows])
+            on = rows[(labels.instance_id == inst) & (labels.class_id == cls) & (labels.distance_m <= _ON_SURFACE_M)]
+            count = int(on.size)
             if count:
                 seen_at = float(times[on].min())
     near_cell = near_m + result.grid.resolution_m * math.sqrt(0.5)
@@ -547,8 +530,12 @@ def _collision_report(scene, result, obstacle_band_m: float, near_m: float) -> d
     }
 
 
+BAG_RECORD = ("all", "failures")
+
+
 def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = None,
-               phase: Phase | None = None) -> FlightRun:
+               phase: Phase | None = None, bag: str | Path | None = None, bag_record: str = "all",
+               cameras: bool = False, overwrite: bool = False) -> FlightRun:
     """Fly ``config``: build or load the scene, place the sensors, simulate, and summarise.
 
     ``progress(fraction)``: the flight's progress, about once per simulated second. ``phase``: the
@@ -556,9 +543,25 @@ def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = 
     geometry" (loading the scene and building its ray-casting geometry along the route), "checking
     feasibility" (with ``feasibility=True``), "flying" (total 1.0, the fraction flown) and "summarising
     the flight".
+
+    ``bag``: also record the flight as a ROS 2 bag there (a rosbag2 folder, or a ``.mcap`` file;
+    :mod:`uasim.ros`), checked before any work and written atomically; ``overwrite`` lets it replace
+    a folder uasim did not write. ``bag_record``: ``"all"`` writes it always, ``"failures"`` only when
+    the outcome is not ``completed``. ``cameras``: render the suite's cameras along the flight at their
+    rates into the bag (phases "writing the bag", "rendering <camera>"). Recording changes nothing
+    flown: the summary is the same with or without it.
     """
+    from uasim.config import check_choice
+
     if not isinstance(config, FlyConfig):
         raise InputError(f"config must be a FlyConfig, got {type(config).__name__}")
+    check_choice("bag_record", bag_record, BAG_RECORD)
+    if cameras and bag is None:
+        raise InputError("cameras are rendered into the recording: give a bag (--bag OUT) with --cameras")
+    if bag is not None:
+        from uasim.ros.bag import check_bag_path
+
+        bag = check_bag_path(bag, overwrite=overwrite)
     phase = phase or no_phase
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="uasim-forest-") as tmp:
@@ -576,12 +579,19 @@ def run_flight(config: FlyConfig, *, progress: Callable[[float], None] | None = 
 
         scene = load_scene(config.scene if config.scene is not None else generated)
         setup_s = time.perf_counter() - t0
-        run = _fly(config, scene, forest_bytes, progress, phase)
+        run = _fly(config, scene, forest_bytes, progress, phase, record=bag is not None)
         if forest_bytes is not None:
             from uasim.forestgen.usd import read_texture_files
 
             run.forest_textures = read_texture_files(generated)
+        if bag is not None and (bag_record == "all" or run.summary["outcome"] != "completed"):
+            from uasim.ros.record import write_flight_bag
+
+            t1 = time.perf_counter()
+            write_flight_bag(run, config, scene, bag, cameras=cameras, overwrite=overwrite, phase=phase)
+            run.timings_s["bag"] = time.perf_counter() - t1
     run.timings_s["setup"] = setup_s
+    run.recording = None  # scans and maps are large: the bag holds them
     return run
 
 
@@ -617,20 +627,30 @@ def _feasibility_key(config: FlyConfig, mission, kwargs) -> str | None:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def feasibility_inputs(config: FlyConfig):
+    """The mission and the keyword arguments with which a flight of ``config`` asks the feasibility
+    reference (:func:`uasim.flightsim.feasibility.check_feasibility`): the mission's airspeed, the bank
+    limit, the collision radius, and a margin of the avoidance margin plus half a map cell's diagonal.
+    The OMPL cross-check (:mod:`uasim.flightsim.ompl_reference`) is asked with the same."""
+    from uasim.flightsim.feasibility import FeasibilityConfig
+    from uasim.flightsim.simulate import check_mission_airspeed
+
+    aircraft, mission, sim_cfg = config.aircraft_config, config.mission_config, config.sim_config
+    return mission, dict(
+        airspeed_mps=check_mission_airspeed(aircraft, mission, config.total_mass_kg, sim_cfg.site_altitude_m),
+        max_bank_rad=aircraft.max_bank_rad, collision_radius_m=sim_cfg.collision_radius_for(aircraft),
+        config=FeasibilityConfig(margin_m=sim_cfg.avoidance.margin_m + sim_cfg.map_resolution_m * math.sqrt(0.5)),
+    )
+
+
 def _feasibility(config: FlyConfig, scene):
     """The feasibility reference's answer for this flight's forest, mission and aircraft (cached, see
     :data:`_FEASIBILITY_CACHE`). It keeps the clearance the planner keeps from its map: the collision
     radius, the avoidance margin, and half a map cell's diagonal (an occupied cell's centre may lie
     that far from its surface)."""
-    from uasim.flightsim.feasibility import FeasibilityConfig, check_feasibility
-    from uasim.flightsim.simulate import check_mission_airspeed
+    from uasim.flightsim.feasibility import check_feasibility
 
-    aircraft, mission, sim_cfg = config.aircraft_config, config.mission_config, config.sim_config
-    kwargs = dict(
-        airspeed_mps=check_mission_airspeed(aircraft, mission, config.total_mass_kg, sim_cfg.site_altitude_m),
-        max_bank_rad=aircraft.max_bank_rad, collision_radius_m=sim_cfg.collision_radius_for(aircraft),
-        config=FeasibilityConfig(margin_m=sim_cfg.avoidance.margin_m + sim_cfg.map_resolution_m * math.sqrt(0.5)),
-    )
+    mission, kwargs = feasibility_inputs(config)
     key = _feasibility_key(config, mission, kwargs)
     reference = _FEASIBILITY_CACHE.get(key) if key is not None else None
     if reference is None:
@@ -642,7 +662,7 @@ def _feasibility(config: FlyConfig, scene):
     return reference
 
 
-def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> FlightRun:
+def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase, *, record: bool = False) -> FlightRun:
     from uasim.flightsim.oracle import OracleConfig, OracleSensor
     from uasim.flightsim.protocols import SensorLoad
     from uasim.flightsim.simulate import simulate
@@ -654,7 +674,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> Flig
     range_sensors, loads, nav = [], [], []
     for c in sensor_configs:
         if isinstance(c, LidarConfig):
-            range_sensors.append(LidarRangeSensor(scene, c))
+            range_sensors.append(LidarRangeSensor(scene, c, detailed=record))
         elif isinstance(c, OracleConfig):
             range_sensors.append(OracleSensor(scene, c))
         elif getattr(c, "type", None) in NAV_TYPES:
@@ -673,6 +693,11 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> Flig
         reference = _feasibility(config, scene)
         feasibility_s = time.perf_counter() - t1
         t0 += feasibility_s
+    recorder = None
+    if record:
+        from uasim.ros.record import flight_recorder
+
+        recorder = flight_recorder(range_sensors, config.sim_config.map_resolution_m)
     flown = phase("flying", 1.0)
 
     def report(fraction: float) -> None:
@@ -683,7 +708,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> Flig
     result = simulate(
         aircraft, mission, range_sensors=range_sensors, loads=loads, nav_sensors=nav, clearance=scene,
         config=config.sim_config, rng=np.random.default_rng(sensor_seq), wind_rng=np.random.default_rng(wind_seq),
-        progress=report,
+        progress=report, monitor=recorder,
     )
     flight_s = time.perf_counter() - t0
     phase("summarising the flight")
@@ -724,6 +749,7 @@ def _fly(config: FlyConfig, scene, forest_bytes, progress, phase: Phase) -> Flig
         timings_s={"flight": flight_s, "prepare": prepare_s,
                    **({} if reference is None else {"feasibility": feasibility_s})},
         reference_path_m=np.zeros((0, 3)) if reference is None else reference.path_m,
+        recording=recorder,
     )
 
 
