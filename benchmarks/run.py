@@ -17,8 +17,8 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-MODULES = ("bench_forest", "bench_scenes", "bench_lidar", "bench_camera", "bench_mission", "bench_sweep", "bench_search",
-           "bench_rosbag")
+MODULES = ("bench_forest", "bench_scenes", "bench_trees", "bench_lidar", "bench_camera", "bench_mission", "bench_sweep",
+           "bench_search", "bench_rosbag")
 
 
 def _machine() -> str:

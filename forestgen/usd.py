@@ -8,6 +8,7 @@ trees stay small and fast to write and to read.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import re
@@ -20,11 +21,17 @@ from uasim import __version__
 from uasim.errors import InputError
 from uasim.fileio import atomic_path
 from uasim.progress import Phase, no_phase
+from uasim.forestgen.textures import LEAF_TRANSMITTANCE
+from uasim.forestgen.trees import PROTOTYPES_PER_SPECIES
 
-__all__ = ["USD_SUFFIXES", "open_stage", "read_tree_table", "scene_info", "validate_stage", "write_usd"]
+__all__ = ["USD_SUFFIXES", "open_stage", "read_texture_files", "read_tree_table", "scene_info", "texture_folder",
+           "validate_stage", "write_texture_files", "write_usd"]
 
 USD_SUFFIXES = (".usda", ".usdc", ".usd")
 FOREST_PATH = "/World/Forest"
+# The prototypes' level-of-detail variants, finest first: leaf quads, leaf clusters, the crown shells
+# (``full``, what ray-casting loads near a query by default) and the coarse shells (``low``, far away).
+LOD_VARIANTS = ("leaves", "clusters", "full", "low")
 PROTOTYPES_PATH = "/World/Forest/Prototypes"
 
 # Ground look and 905 nm reflectance. Albedo: dry forest soil / litter, linear RGB. Reflectance: soil
@@ -47,15 +54,47 @@ def _check_suffix(path: Path) -> None:
         raise InputError(f"output {str(path)!r} must end in one of {', '.join(USD_SUFFIXES)}")
 
 
-def _material(stage, name: str, albedo, roughness: float, reflectance: float):
+def _material(stage, name: str, albedo, roughness: float, reflectance: float, maps: dict[str, str] | None = None):
+    """A UsdPreviewSurface material; with ``maps`` (map name -> asset path of a PNG) its diffuseColor and
+    normal come from UsdUVTexture readers of the mesh's ``st`` (the albedo as the texture's fallback)."""
     Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, Vt = _pxr()
-    mat = UsdShade.Material.Define(stage, f"/World/Looks/{name}")
-    shader = UsdShade.Shader.Define(stage, f"/World/Looks/{name}/PreviewSurface")
+    root = f"/World/Looks/{name}"
+    mat = UsdShade.Material.Define(stage, root)
+    shader = UsdShade.Shader.Define(stage, f"{root}/PreviewSurface")
     shader.CreateIdAttr("UsdPreviewSurface")
-    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*map(float, albedo)))
+    diffuse = shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    diffuse.Set(Gf.Vec3f(*map(float, albedo)))
     shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
     shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
     mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    if maps:
+        reader = UsdShade.Shader.Define(stage, f"{root}/TexCoords")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+        st = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+        for map_name in ("albedo", "normal"):
+            tex = UsdShade.Shader.Define(stage, f"{root}/{map_name.capitalize()}Map")
+            tex.CreateIdAttr("UsdUVTexture")
+            tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(maps[map_name]))
+            tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st)
+            tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("repeat")
+            tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("repeat")
+            rgb = tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+            if map_name == "normal":
+                tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+                tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(2.0, 2.0, 2.0, 1.0))
+                tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(-1.0, -1.0, -1.0, 0.0))
+                shader.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(rgb)
+            else:
+                tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+                tex.CreateInput("fallback", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*map(float, albedo), 1.0))
+                diffuse.ConnectToSource(rgb)
+        if "translucency" in maps:  # UsdPreviewSurface has no input for it: renderers that know it read these
+            prim = mat.GetPrim()
+            prim.CreateAttribute("uasim:translucencyTexture", Sdf.ValueTypeNames.Asset, custom=True).Set(
+                Sdf.AssetPath(maps["translucency"]))
+            prim.CreateAttribute("uasim:leafTransmittance", Sdf.ValueTypeNames.Float, custom=True).Set(
+                float(LEAF_TRANSMITTANCE))
     mat.GetPrim().CreateAttribute("uasim:lidarReflectance", Sdf.ValueTypeNames.Float, custom=True).Set(
         float(reflectance)
     )
@@ -114,6 +153,212 @@ def _light_rotation(azimuth_deg: float, elevation_deg: float):
     return (0.0, 90.0 - elevation_deg, azimuth_deg)
 
 
+class _Textures:
+    """PNG maps written beside the USD file, in ``<stem>_textures/``, each once and atomically; asset paths
+    relative to the file (``./<stem>_textures/<name>.png``)."""
+
+    def __init__(self, usd_path: Path):
+        self.folder = texture_folder(usd_path)
+        self.written: dict[str, str] = {}
+
+    def write(self, name: str, data: bytes) -> str:
+        if name not in self.written:
+            self.folder.mkdir(exist_ok=True)
+            with atomic_path(self.folder / f"{name}.png") as tmp:
+                tmp.write_bytes(data)
+            self.written[name] = f"./{self.folder.name}/{name}.png"
+        return self.written[name]
+
+    def material_maps(self, kind: str, name: str, albedo) -> dict[str, str]:
+        """Bake and write the maps of material ``name`` (texture kind ``kind``); map name -> asset path."""
+        albedo = tuple(float(c) for c in albedo)
+        return {m: self.write(f"{name}_{m}", _map_png(kind, albedo, m)) for m in _map_names(kind)}
+
+
+def _map_names(kind: str) -> tuple[str, ...]:
+    return ("albedo", "normal", "translucency") if kind == "foliage" else ("albedo", "normal")
+
+
+@functools.lru_cache(maxsize=64)
+def _map_png(kind: str, albedo: tuple[float, float, float], map_name: str) -> bytes:
+    """PNG bytes of one baked map (cached: a sweep writes the same maps for every forest)."""
+    from uasim.forestgen.textures import bake_maps, png_bytes
+
+    return png_bytes(bake_maps(kind, albedo)[map_name])
+
+
+@functools.lru_cache(maxsize=8)
+def _sky_png(azimuth_deg: float, elevation_deg: float) -> tuple[bytes, float]:
+    """PNG bytes of the baked sky and its radiance scale (see :func:`uasim.forestgen.sky.bake_sky`)."""
+    from uasim.forestgen.sky import bake_sky, sun_direction_w
+    from uasim.forestgen.textures import png_bytes, srgb_from_linear
+
+    sky_map, scale, _ = bake_sky(sun_direction_w(azimuth_deg, elevation_deg))
+    return png_bytes(srgb_from_linear(sky_map)), scale
+
+
+def texture_folder(usd_path: str | os.PathLike) -> Path:
+    """The folder of texture maps that :func:`write_usd` writes beside ``usd_path``: ``<stem>_textures``."""
+    usd_path = Path(usd_path)
+    return usd_path.parent / f"{usd_path.stem}_textures"
+
+
+def read_texture_files(usd_path: str | os.PathLike) -> dict[str, bytes]:
+    """The texture maps beside a forest file, file name -> bytes (empty when there are none): what a
+    copy of the file needs in ``texture_folder(copy)`` (:func:`write_texture_files`)."""
+    folder = texture_folder(usd_path)
+    return {p.name: p.read_bytes() for p in sorted(folder.glob("*.png"))} if folder.is_dir() else {}
+
+
+def write_texture_files(usd_path: str | os.PathLike, files: dict[str, bytes]) -> None:
+    """Write maps read by :func:`read_texture_files` beside ``usd_path`` (a copy of the forest file)."""
+    if files:
+        folder = texture_folder(usd_path)
+        folder.mkdir(exist_ok=True)
+        for name, data in files.items():
+            with atomic_path(folder / name) as tmp:
+                tmp.write_bytes(data)
+
+
+def _lights(stage, textures: _Textures) -> None:
+    """The sun (a DistantLight of the sun's angular diameter, normalised: its intensity is the
+    illuminance on a surface facing it) and the sky (a DomeLight with the Preetham sky baked for the
+    same sun, lat-long). Units: :mod:`uasim.forestgen.sky`."""
+    Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, Vt = _pxr()
+    from uasim.forestgen.sky import SUN_ILLUMINANCE_UNITS
+
+    sun = UsdLux.DistantLight.Define(stage, "/World/Sun")
+    sun.CreateIntensityAttr(float(SUN_ILLUMINANCE_UNITS))
+    sun.CreateNormalizeAttr(True)
+    sun.CreateAngleAttr(0.53)  # the sun's mean apparent diameter, degrees
+    sun.CreateColorAttr(Gf.Vec3f(1.0, 0.96, 0.9))
+    UsdGeom.XformCommonAPI(sun.GetPrim()).SetRotate(Gf.Vec3f(*_light_rotation(_SUN_AZIMUTH_DEG, _SUN_ELEVATION_DEG)))
+    sky_png, scale = _sky_png(_SUN_AZIMUTH_DEG, _SUN_ELEVATION_DEG)
+    sky = UsdLux.DomeLight.Define(stage, "/World/Sky")
+    sky.CreateTextureFileAttr(Sdf.AssetPath(textures.write("sky_preetham", sky_png)))
+    sky.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+    sky.CreateIntensityAttr(float(scale))
+    sky.CreateColorAttr(Gf.Vec3f(1.0, 1.0, 1.0))
+    # A lat-long dome's own frame has its pole on +y and the map's centre on +z; this turns them to the
+    # stage's +z and +x, the layout bake_sky writes (Blender's importer, which follows usdview, then
+    # maps it to its world unrotated).
+    UsdGeom.XformCommonAPI(sky.GetPrim()).SetRotate(Gf.Vec3f(90.0, 0.0, 90.0))
+    for attr, value in (("uasim:sunAzimuthDeg", _SUN_AZIMUTH_DEG), ("uasim:sunElevationDeg", _SUN_ELEVATION_DEG)):
+        sky.GetPrim().CreateAttribute(attr, Sdf.ValueTypeNames.Float, custom=True).Set(float(value))
+
+
+def prototype_choice(tree_id: np.ndarray) -> np.ndarray:
+    """Which of its species' PROTOTYPES_PER_SPECIES prototypes a tree is (N,) int64: a hash of its id,
+    so the forest's random streams (and so its trees) do not change with it."""
+    from uasim.forestgen.textures import hash01
+
+    ids = np.asarray(tree_id, np.int64)
+    u = hash01(ids & 0xFFFFFFFF, ids >> 32, np.int64(3), 0x7EE5)
+    return np.minimum((u * PROTOTYPES_PER_SPECIES).astype(np.int64), PROTOTYPES_PER_SPECIES - 1)
+
+
+def _prototype(stage, sp, k: int, bark, foliage) -> str:
+    """Prototype ``k`` of species ``sp``: an Xform with the ``lod`` variants (LOD_VARIANTS): ``leaves``
+    and ``clusters`` (trunk, Weber-Penn branches and leaf quads of this prototype's seed:
+    :func:`uasim.forestgen.trees.tree_model`), ``full`` and ``low`` (the species' trunk and crown
+    shell, the same for every k). ``leaves`` is selected."""
+    Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, Vt = _pxr()
+    from uasim.forestgen.trees import tree_model
+
+    ppath = f"{PROTOTYPES_PATH}/{sp.name}_{k}"
+    prim = UsdGeom.Xform.Define(stage, ppath).GetPrim()
+    Usd.ModelAPI(prim).SetKind("component")
+    _labels(prim, **{"class": "tree", "species": sp.name})
+    prim.CreateAttribute("uasim:species", Sdf.ValueTypeNames.String, custom=True).Set(sp.name)
+    full = sp.prototype("full")
+    for attr, value in (
+        ("uasim:refHeight", full.ref_height_m),
+        ("uasim:refCrownRadius", full.ref_crown_radius_m),
+        ("uasim:refTrunkRadius", full.ref_trunk_radius_m),
+        ("uasim:refCrownBase", full.ref_crown_base_m),
+    ):
+        prim.CreateAttribute(attr, Sdf.ValueTypeNames.Float, custom=True).Set(float(value))
+    vset = prim.GetVariantSets().AddVariantSet("lod")
+    for detail in LOD_VARIANTS[::-1]:  # author "leaves" last so it stays selected
+        vset.AddVariant(detail)
+        vset.SetVariantSelection(detail)
+        with vset.GetVariantEditContext():
+            if detail in ("full", "low"):
+                p = sp.prototype(detail)
+                _mesh(stage, f"{ppath}/Trunk", *_trimesh_arrays(p.trunk), bark)
+                _mesh(stage, f"{ppath}/Crown", *_trimesh_arrays(p.crown), foliage, double_sided=p.crown_double_sided)
+                continue
+            tree = tree_model(sp.name, k, detail)
+            _mesh(stage, f"{ppath}/Trunk", *_trimesh_arrays(tree.trunk), bark)
+            if len(tree.branches.faces):
+                _mesh(stage, f"{ppath}/Branches", *_trimesh_arrays(tree.branches), bark)
+            leaves = _mesh(stage, f"{ppath}/Leaves", *_trimesh_arrays(tree.leaves), foliage, double_sided=True)
+            leaves.GetPrim().CreateAttribute("uasim:leafAreaM2", Sdf.ValueTypeNames.Float, custom=True).Set(
+                float(tree.leaf_area_m2))
+    return ppath
+
+
+UNDERSTORY_PATH = "/World/Understory"
+_UNDERSTORY_LOOKS = {  # material name -> (linear RGB albedo, roughness, 905 nm reflectance, texture kind)
+    # Estimates: a yellow-green bush leaf, grey-brown decaying wood, grey granite-like rock; the 905 nm
+    # values follow the foliage, bark and soil values above (no spectra checked).
+    "Foliage_shrub": ((0.06, 0.12, 0.05), 0.7, 0.5, "foliage"),
+    "Bark_shrub": ((0.16, 0.12, 0.09), 0.9, 0.35, "bark"),
+    "Bark_deadwood": ((0.22, 0.18, 0.14), 0.9, 0.38, "bark"),
+    "Rock": ((0.28, 0.27, 0.25), 0.8, 0.3, None),
+}
+_UNDERSTORY_PARTS = {"Stems": "Bark_shrub", "Leaves": "Foliage_shrub", "Log": "Bark_deadwood", "Rock": "Rock"}
+
+
+def _index_of(names, values: np.ndarray) -> np.ndarray:
+    """Position (N,) int64 of each of ``values`` in the sequence ``names`` (every value one of them)."""
+    names = np.asarray(names)
+    if len(values) == 0:
+        return np.zeros(0, np.int64)
+    order = np.argsort(names)
+    return order[np.searchsorted(names[order], values)].astype(np.int64)
+
+
+def _understory(stage, understory, textures: _Textures) -> None:
+    """/World/Understory: a PointInstancer of the placed shrubs, logs and rocks, one prototype per kind
+    (labelled with its class: shrub, deadwood, rock), scaled uniformly and turned by yaw."""
+    Gf, Sdf, Usd, UsdGeom, UsdLux, UsdSemantics, UsdShade, Vt = _pxr()
+    from uasim.forestgen.understory import CLASSES, KINDS, understory_meshes
+
+    kinds = [k for k in KINDS if np.any(understory.kind == k)]
+    looks = {}
+    for name, (albedo, rough, refl, kind) in _UNDERSTORY_LOOKS.items():
+        maps = textures.material_maps(kind, name.lower(), albedo) if kind else None
+        looks[name] = _material(stage, name, albedo, rough, refl, maps)
+    instancer = UsdGeom.PointInstancer.Define(stage, UNDERSTORY_PATH)
+    UsdGeom.Scope.Define(stage, f"{UNDERSTORY_PATH}/Prototypes")
+    paths = []
+    for kind in kinds:
+        ppath = f"{UNDERSTORY_PATH}/Prototypes/{kind}"
+        prim = UsdGeom.Xform.Define(stage, ppath).GetPrim()
+        Usd.ModelAPI(prim).SetKind("component")
+        _labels(prim, **{"class": CLASSES[kind]})
+        for part, mesh in understory_meshes(kind).items():
+            _mesh(stage, f"{ppath}/{part}", *_trimesh_arrays(mesh), looks[_UNDERSTORY_PARTS[part]],
+                  double_sided=part == "Leaves")
+        paths.append(ppath)
+    instancer.CreatePrototypesRel().SetTargets([Sdf.Path(p) for p in paths])
+    which = _index_of(kinds, understory.kind)
+    n = understory.count
+    half = understory.yaw_rad / 2.0
+    quats = np.zeros((n, 4), np.float16)
+    quats[:, 2], quats[:, 3] = np.sin(half), np.cos(half)
+    positions = np.column_stack([understory.x_m, understory.y_m, understory.base_z_m]).astype(np.float32)
+    instancer.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(positions))
+    instancer.CreateOrientationsAttr(Vt.QuathArray.FromNumpy(quats))
+    instancer.CreateScalesAttr(Vt.Vec3fArray.FromNumpy(np.repeat(understory.scale[:, None], 3, 1).astype(np.float32)))
+    instancer.CreateProtoIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(which, np.int32)))
+    instancer.CreateIdsAttr(Vt.Int64Array.FromNumpy(understory.id))
+    lo = positions.min(axis=0) - [6.0, 6.0, 1.0]
+    hi = positions.max(axis=0) + [6.0, 6.0, 3.0]
+    instancer.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
+
+
 def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) -> Path:
     """Write ``forest`` (a :class:`uasim.forestgen.Forest`) to ``path`` (.usda text, .usdc or .usd binary).
 
@@ -130,6 +375,7 @@ def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) ->
     phase = phase or no_phase
     phase("building meshes")
     config, table, terrain = forest.config, forest.table, forest.terrain
+    textures = _Textures(path)
     with atomic_path(path) as tmp:
         args = {"format": "usdc"} if path.suffix.lower() == ".usd" else {}
         layer = Sdf.Layer.CreateNew(str(tmp), args=args)
@@ -153,58 +399,32 @@ def write_usd(forest, path: str | os.PathLike, *, phase: Phase | None = None) ->
         )
 
         UsdGeom.Scope.Define(stage, "/World/Looks")
-        ground_mat = _material(stage, "Ground", _GROUND_ALBEDO, 0.95, _GROUND_REFLECTANCE)
+        ground_mat = _material(stage, "Ground", _GROUND_ALBEDO, 0.95, _GROUND_REFLECTANCE,
+                               textures.material_maps("ground", "ground", _GROUND_ALBEDO))
         ground = _mesh(stage, "/World/Terrain", terrain.vertices, terrain.faces, terrain.normals, terrain.uv, ground_mat)
         _labels(ground.GetPrim(), **{"class": "ground"})
 
-        sun = UsdLux.DistantLight.Define(stage, "/World/Sun")
-        sun.CreateIntensityAttr(3.0)
-        sun.CreateAngleAttr(0.53)  # the sun's apparent diameter, degrees
-        sun.CreateColorAttr(Gf.Vec3f(1.0, 0.96, 0.9))
-        UsdGeom.XformCommonAPI(sun.GetPrim()).SetRotate(
-            Gf.Vec3f(*_light_rotation(_SUN_AZIMUTH_DEG, _SUN_ELEVATION_DEG))
-        )
-        sky = UsdLux.DomeLight.Define(stage, "/World/Sky")
-        sky.CreateIntensityAttr(0.6)
-        sky.CreateColorAttr(Gf.Vec3f(0.55, 0.7, 1.0))
+        _lights(stage, textures)
 
         instancer = UsdGeom.PointInstancer.Define(stage, FOREST_PATH)
         UsdGeom.Scope.Define(stage, PROTOTYPES_PATH)
         proto_paths = []
         for name in config.species:
             sp = get_species(name)
-            bark = _material(stage, f"Bark_{name}", sp.bark_color, 0.9, sp.bark_lidar_reflectance)
-            foliage = _material(stage, f"Foliage_{name}", sp.foliage_color, 0.7, sp.foliage_lidar_reflectance)
-            ppath = f"{PROTOTYPES_PATH}/{name}"
-            proto = UsdGeom.Xform.Define(stage, ppath)
-            prim = proto.GetPrim()
-            Usd.ModelAPI(prim).SetKind("component")
-            _labels(prim, **{"class": "tree", "species": name})
-            full = sp.prototype("full")
-            for attr, value in (
-                ("uasim:refHeight", full.ref_height_m),
-                ("uasim:refCrownRadius", full.ref_crown_radius_m),
-                ("uasim:refTrunkRadius", full.ref_trunk_radius_m),
-                ("uasim:refCrownBase", full.ref_crown_base_m),
-            ):
-                prim.CreateAttribute(attr, Sdf.ValueTypeNames.Float, custom=True).Set(float(value))
-            vset = prim.GetVariantSets().AddVariantSet("lod")
-            for detail in ("low", "full"):  # author "full" last so it stays selected
-                vset.AddVariant(detail)
-                vset.SetVariantSelection(detail)
-                with vset.GetVariantEditContext():
-                    p = sp.prototype(detail)
-                    _mesh(stage, f"{ppath}/Trunk", *_trimesh_arrays(p.trunk), bark)
-                    _mesh(stage, f"{ppath}/Crown", *_trimesh_arrays(p.crown), foliage,
-                          double_sided=p.crown_double_sided)
-            proto_paths.append(ppath)
+            bark = _material(stage, f"Bark_{name}", sp.bark_color, 0.9, sp.bark_lidar_reflectance,
+                             textures.material_maps("bark", f"bark_{name}", sp.bark_color))
+            foliage = _material(stage, f"Foliage_{name}", sp.foliage_color, 0.7, sp.foliage_lidar_reflectance,
+                                textures.material_maps("foliage", f"foliage_{name}", sp.foliage_color))
+            for k in range(PROTOTYPES_PER_SPECIES):
+                proto_paths.append(_prototype(stage, sp, k, bark, foliage))
         instancer.CreatePrototypesRel().SetTargets([Sdf.Path(p) for p in proto_paths])
+        if forest.understory is not None and forest.understory.count:
+            _understory(stage, forest.understory, textures)
 
         phase(f"writing {path.name}")
         n = len(table)
-        names = np.array(config.species)
-        order = np.argsort(names)
-        which = order[np.searchsorted(names[order], table.species)] if n else np.zeros(0, np.int64)
+        which = _index_of(config.species, table.species)
+        which = which * PROTOTYPES_PER_SPECIES + prototype_choice(table.id)
         positions = np.column_stack([table.x_m, table.y_m, table.base_z_m]).astype(np.float32)
         half = table.yaw_rad / 2.0
         quats = np.zeros((n, 4), np.float16)  # numpy order (i, j, k, real)
@@ -349,7 +569,8 @@ def _table_from_stage(stage):
     names, refs = [], []
     for p in protos:
         prim = stage.GetPrimAtPath(p)
-        names.append(p.name)
+        species_attr = prim.GetAttribute("uasim:species")
+        names.append(species_attr.Get() if species_attr and species_attr.HasValue() else p.name)
         refs.append(
             [float(prim.GetAttribute(a).Get() or 0.0) for a in
              ("uasim:refHeight", "uasim:refCrownRadius", "uasim:refTrunkRadius", "uasim:refCrownBase")]
@@ -405,7 +626,7 @@ def scene_info(path: str | os.PathLike) -> dict[str, Any]:
     """Summary of a USD scene: tree count per species, triangle count, bounds, density, generator.
 
     Works on any USD stage; the forest entries are empty for stages without a forestgen instancer.
-    Triangles count every mesh once, plus each tree's full-detail prototype once per instance.
+    Triangles count every mesh once, plus each tree's prototype (in its selected ``lod`` variant) once per instance.
     """
     from pxr import Usd, UsdGeom
 
@@ -426,7 +647,12 @@ def scene_info(path: str | os.PathLike) -> dict[str, Any]:
             static_tris += tris
     table = _table_from_stage(stage)
     species = table.species_counts() if table is not None else {}
-    tree_tris = sum(proto_tris.get(name, 0) * count for name, count in species.items())
+    tree_tris = 0
+    if instancer is not None:
+        idx = _array(instancer.GetProtoIndicesAttr(), np.int64, (-1,))
+        counts = np.bincount(idx, minlength=len(instancer.GetPrototypesRel().GetTargets())) if len(idx) else []
+        tree_tris = sum(proto_tris.get(p.name, 0) * int(c)
+                        for p, c in zip(instancer.GetPrototypesRel().GetTargets(), counts))
     bounds = None
     world = stage.GetDefaultPrim()
     if world and world.HasAttribute("uasim:boundsXY"):
