@@ -27,6 +27,8 @@ def _resumable(saved: Callable[[], str]) -> Iterator[None]:
     previous = signal.signal(signal.SIGTERM, on_term)
     try:
         yield
+    except SystemExit:
+        raise
     except BaseException as exc:  # bare, or wrapped by compiled code (see _interruption)
         if not isinstance(_interruption(exc), KeyboardInterrupt):
             raise

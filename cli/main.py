@@ -109,6 +109,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         sys.exit(130)
     except click.exceptions.Exit as exc:
         sys.exit(exc.exit_code)
+    except SystemExit:
+        raise  # a command's own exit (its __context__ may be the interruption it has already reported)
     except BaseException as exc:
         cause = _interruption(exc)
         if isinstance(cause, Terminated):

@@ -189,3 +189,21 @@ def test_an_unrelated_system_error_still_shows_its_traceback(run_cli, monkeypatc
     monkeypatch.setattr(_sensors.sensors, "callback", broken)
     with pytest.raises(SystemError, match="a bug"):
         run_cli("sensors", "list")
+
+
+def test_a_command_that_reports_an_interruption_and_exits_is_not_reported_again(run_cli, monkeypatch):
+    """sys.exit inside an except block carries the interruption as its context: it must stay the exit."""
+    import click
+
+    from uasim.cli import _sensors
+
+    def handled(*args, **kwargs):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            click.echo("uasim: interrupted; saved", err=True)
+            sys.exit(130)
+
+    monkeypatch.setattr(_sensors.sensors, "callback", handled)
+    res = run_cli("sensors", "list")
+    assert res.code == 130 and res.err.strip().splitlines() == ["uasim: interrupted; saved"]

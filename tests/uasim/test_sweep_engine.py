@@ -122,7 +122,8 @@ def test_ctrl_c_stops_cleanly_and_the_same_command_resumes(reference, tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130, err
-    lines = err.strip().splitlines()
+    lines = [line for line in err.strip().splitlines() if line.startswith("uasim:")]
+    assert len(lines) == 1 and lines[0] == err.strip().splitlines()[-1]  # one line, the last
     assert lines[-1].startswith("uasim: interrupted; ") and "run the same command again to resume" in lines[-1]
     assert "Traceback" not in err
     saved = gather_results(out, write=False)
