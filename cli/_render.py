@@ -22,12 +22,15 @@ from uasim.cli._help import PresetsCommand, render_sensor_names
               help="Output folder; a folder uasim wrote is replaced whole.  [required]")
 @click.option("--out", "old_out_dir", hidden=True, type=click.Path(file_okay=False))  # the old name of --output
 @click.option("--overwrite", is_flag=True, help="Also replace an output folder (or --bag folder) that uasim did not write.")
+@click.option("--renderer", type=click.Choice(["uasim", "cycles"]), default=None,
+              help="RGB cameras' renderer: uasim's own, or Blender's Cycles (needs Blender's Python module, see "
+                   "the README) [default: each camera file's renderer].")
 @click.option("--bag", default=None, type=click.Path(),
               help="With --trajectory: also write the scans and frames as a ROS 2 bag (a rosbag2 folder, or a .mcap file).")
 def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, quiet, out_dir, old_out_dir, overwrite,
-           bag):
+           renderer, bag):
     """Render sensors in SCENE (USD, OBJ, PLY, GLB) at --pose, or along --trajectory at --rate."""
-    from uasim.scenes.render import load_trajectory_frames, parse_pose, render as render_scene
+    from uasim.scenes.render import load_trajectory_frames, parse_pose, render as render_scene, with_renderer
     from uasim.errors import InputError
 
     if out_dir is None and old_out_dir is None:
@@ -48,6 +51,8 @@ def render(scene, pose, trajectory, rate_hz, sensors, formats, frame, seed, quie
         if bag is not None:
             raise InputError("--bag applies to --trajectory only (a recording along a flown path)")
         poses, times_s = parse_pose(pose)[None], [0.0]
+    if renderer is not None:
+        sensors = with_renderer(sensors, renderer)
     from uasim.cli._progress import PhaseReporter
 
     with PhaseReporter(enabled=not quiet) as phase:

@@ -181,6 +181,21 @@ def _check_sensors(sensors) -> list:
     return configs
 
 
+def with_renderer(sensors: Sequence[Any], renderer: str) -> list[Any]:
+    """The configs of ``sensors`` (configs, preset names or files) with every RGB camera's ``renderer``
+    set to ``renderer`` (``"uasim"`` or ``"cycles"``), as ``uasim render --renderer`` asks."""
+    import dataclasses
+
+    from uasim.scenes.camera import RENDERERS
+
+    check_choice("--renderer", renderer, RENDERERS)
+    configs = _check_sensors(sensors)
+    if not any(c.type == "camera" for c in configs):
+        raise InputError(f"--renderer applies to camera sensors, and none of {', '.join(c.name for c in configs)} "
+                         "is one")
+    return [dataclasses.replace(c, renderer=renderer) if c.type == "camera" else c for c in configs]
+
+
 def _frame_counter(advance: Advance, progress: Callable[[int], None] | None) -> Callable[[int], None]:
     """``frame_done(n)`` after ``n`` more frames: the phase's count goes on and ``progress(n)`` is called."""
     done = 0

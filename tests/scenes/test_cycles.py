@@ -3,6 +3,7 @@
 Runs where ``UASIM_BLENDER_PYTHON`` names a Python with Blender's ``bpy`` module, or ``bpy`` imports here.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -97,3 +98,24 @@ def test_a_cycles_camera_without_blender_is_refused_before_any_work(tmp_path, mo
         CameraConfig(renderer="blender")
     with pytest.raises(InputError, match="cycles_samples"):
         CameraConfig(cycles_samples=0)
+
+
+def test_the_renderer_flag_sets_every_rgb_camera_and_is_refused_without_one(tmp_path, monkeypatch, run_cli):
+    from uasim.scenes.render import with_renderer
+    from uasim.scenes.sensors import load_sensor
+
+    configs = with_renderer(["mv-global-shutter", "generic-2d"], "cycles")
+    assert [getattr(c, "renderer", None) for c in configs] == ["cycles", None]
+    assert configs[0] == dataclasses.replace(load_sensor("mv-global-shutter"), renderer="cycles")
+    forest = write_usd(generate_forest(ForestConfig(size_m=(60.0, 60.0), density_per_m2=0.001, seed=3)),
+                       tmp_path / "forest.usdc")
+    res = run_cli("render", forest, "--pose", "0,0,2,0", "--sensor", "generic-2d", "--renderer", "cycles",
+                  "-o", tmp_path / "a")
+    assert res.code == 2 and res.err.strip() == ("uasim: error: --renderer applies to camera sensors, and none of "
+                                                 "generic-2d is one")
+    monkeypatch.delenv("UASIM_BLENDER_PYTHON", raising=False)
+    monkeypatch.setattr("importlib.util.find_spec", lambda name: None)
+    res = run_cli("render", forest, "--pose", "0,0,2,0", "--sensor", "mv-global-shutter", "--renderer", "cycles",
+                  "-o", tmp_path / "b")
+    assert res.code == 2 and "cycles renderer needs Blender's Python module" in res.err
+    assert len(res.err.strip().splitlines()) == 1 and not (tmp_path / "b").exists()
