@@ -18,7 +18,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 MODULES = ("bench_forest", "bench_scenes", "bench_trees", "bench_lidar", "bench_camera", "bench_mission", "bench_sweep",
-           "bench_search", "bench_rosbag")
+           "bench_search", "bench_rosbag", "bench_feasibility")
 
 
 def _machine() -> str:
