@@ -89,6 +89,11 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 
 def run() -> list[dict]:
+    import importlib.util
+
+    if importlib.util.find_spec("ompl") is None:
+        return [{"name": "feasibility_vs_ompl_contradictions", "value": None, "unit": "forests",
+                 "note": "skipped: OMPL is not installed (pip install 'uasim[reference]')"}]
     return summarise(compare(FORESTS))
 
 
